@@ -1,0 +1,167 @@
+"""run_rollout: build, simulate and score one (scenario, env, method, risk, latency, seed)."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses as dc
+import math
+import time
+from typing import Optional, Union
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from alphaadj_drake.diagrams.navigation import NavigationHandles, build_navigation_diagram
+from alphaadj_drake.models.base import RiskModel
+from alphaadj_drake.params import CONTROL_DT, CONTROL_RATE_HZ, AlphaAdjParams
+from alphaadj_drake.scenarios.schema import ENVIRONMENTS, Scenario, load_scenario
+from alphaadj_drake.systems.cbf_qp_controller import QpStatus
+
+LATENCY_HELP = "modeled | modeled:<mean_s> | wall"
+
+
+def apply_latency_spec(spec: str, params: AlphaAdjParams) -> AlphaAdjParams:
+    """A copy of params with the latency mode (and mean) of ``spec``."""
+    if not isinstance(spec, str):
+        raise ValueError(f"latency must be one of {LATENCY_HELP}, got {spec!r}")
+    params = copy.deepcopy(params)
+    s = spec.strip()
+    if s == "wall":
+        params.latency.mode = "wall"
+    elif s == "modeled" or s.startswith("modeled:"):
+        params.latency.mode = "modeled"
+        if ":" in s:
+            try:
+                params.latency.mean_s = float(s.split(":", 1)[1])
+            except ValueError:
+                raise ValueError(f"latency {s!r}: the mean after 'modeled:' must be seconds, "
+                                 "e.g. modeled:0.695") from None
+    else:
+        raise ValueError(f"unknown latency {spec!r}: use one of {LATENCY_HELP}")
+    params.latency.validate()
+    return params
+
+
+@dc.dataclass
+class RolloutConfig:
+    scenario: Union[str, Scenario] = "frontal"   # built-in name, YAML path or a Scenario
+    env: str = "toy"
+    method: str = "alphaadj"
+    risk: str = "oracle"
+    latency: str = "modeled"
+    seed: int = 0
+    params: AlphaAdjParams = dc.field(default_factory=AlphaAdjParams)
+    record_frames: bool = False
+    randomize: bool = True                       # apply the scenario's seeded randomisation
+
+    def validate(self) -> RolloutConfig:
+        if self.env not in ENVIRONMENTS:
+            raise ValueError(f"env must be one of {ENVIRONMENTS}, got {self.env!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
+                or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        self.params.validate()
+        return self
+
+    @property
+    def scenario_name(self) -> str:
+        return self.scenario.name if isinstance(self.scenario, Scenario) else str(self.scenario)
+
+
+@dc.dataclass
+class RolloutResult:
+    config: RolloutConfig
+    scenario: Scenario
+    metrics: dict
+    trajectory: dict
+    frames: list = dc.field(default_factory=list)
+
+
+def _percentile(values, q) -> Optional[float]:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def compute_metrics(traj: dict, outcome: str, outcome_step: int) -> dict:
+    """The per-rollout figures of metrics.json from a monitor trajectory."""
+    x, y = traj["x"], traj["y"]
+    path = float(np.sum(np.hypot(np.diff(x), np.diff(y)))) if len(x) > 1 else 0.0
+    status = traj["qp_status"]
+    clearance = traj["clearance_m"]
+    return {
+        "success": outcome == "goal",
+        "outcome": outcome,
+        "time_to_goal_s": float(traj["t"][outcome_step]) if outcome == "goal" else None,
+        "min_margin_m": float(np.min(clearance)) if np.all(np.isfinite(clearance)) else None,
+        "min_h": float(np.min(traj["h_min"])) if np.all(np.isfinite(traj["h_min"])) else None,
+        "path_length_m": path,
+        "steps": int(outcome_step),
+        "sim_time_s": float(traj["t"][outcome_step]),
+        "stale_fraction": float(np.mean(traj["stale"])),
+        "mean_alpha_final": float(np.mean(traj["alpha_final"])),
+        "qp_failures": int(np.sum(status != float(QpStatus.SOLVED))),
+    }
+
+
+def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None,
+                meshcat=None) -> RolloutResult:
+    """Simulate one rollout to the goal, a collision or max_steps, and score it.
+
+    ``risk_model`` overrides ``config.risk`` (a backend object built by the
+    caller, e.g. shared across rollouts); it is not closed here.
+    """
+    config.validate()
+    params = apply_latency_spec(config.latency, config.params)
+    base = (config.scenario if isinstance(config.scenario, Scenario)
+            else load_scenario(config.scenario, robot_radius=params.robot.radius))
+    scenario = base.randomized(config.seed) if config.randomize else copy.deepcopy(base)
+    scenario.validate(robot_radius=params.robot.radius)
+    own_model = risk_model is None
+    if own_model:
+        from alphaadj_drake.models.registry import make_risk_model
+        risk_model = make_risk_model(config.risk)
+    handles: Optional[NavigationHandles] = None
+    try:
+        handles = build_navigation_diagram(
+            scenario, config.method, risk_model, params, env=config.env, seed=config.seed,
+            record_frames=config.record_frames, meshcat=meshcat)
+        wall_start = time.perf_counter()
+        simulator = Simulator(handles.diagram)
+        simulator.set_monitor(handles.monitor.simulator_monitor())
+        if params.latency.mode == "wall":
+            simulator.set_target_realtime_rate(1.0)
+        simulator.Initialize()
+        simulator.ResetStatistics()
+        run_start = time.perf_counter()
+        simulator.AdvanceTo(scenario.max_steps * CONTROL_DT + 0.5 * CONTROL_DT)
+        run_wall = time.perf_counter() - run_start
+        monitor = handles.monitor
+        traj = monitor.trajectory()
+        outcome = monitor.outcome or "timeout"
+        step = monitor.outcome_step if monitor.outcome_step is not None else len(traj["t"]) - 1
+        metrics = {
+            "scenario": scenario.name, "env": config.env, "method": config.method,
+            "risk_backend": config.risk if own_model else risk_model.name,
+            "latency": config.latency, "seed": int(config.seed),
+        }
+        metrics.update(compute_metrics(traj, outcome, step))
+        est = handles.estimator
+        counters = est.counters(est.GetMyContextFromRoot(simulator.get_context()))
+        lat = est.latencies_ms
+        metrics.update({
+            "control_rate_hz": (CONTROL_RATE_HZ if params.latency.mode == "modeled"
+                                else (step / run_wall if run_wall > 0 else math.nan)),
+            "vlm_requests": counters.requests, "vlm_valid": counters.valid,
+            "vlm_invalid": counters.invalid, "vlm_skipped_busy": counters.skipped_busy,
+            "vlm_timeouts": counters.timeouts,
+            "vlm_errors": dict(est.errors),
+            "latency_ms": {"p50": _percentile(lat, 50), "p95": _percentile(lat, 95)},
+            "wall_time_s": time.perf_counter() - wall_start,
+            "realtime_factor": (metrics["sim_time_s"] / run_wall) if run_wall > 0 else None,
+        })
+        frames = est.recorded_frames() if config.record_frames else []
+        return RolloutResult(config, scenario, metrics, traj, frames)
+    finally:
+        if handles is not None:
+            handles.estimator.close()
+        if own_model:
+            risk_model.close()

@@ -1,0 +1,1 @@
+"""Risk backends: the interface, the oracle, the embedded RGB model, LLaVA, HTTP."""

@@ -1,0 +1,90 @@
+"""The one interface every risk backend implements.
+
+A backend turns a :class:`RiskQuery` (an RGB frame and the controller's
+context) into a :class:`RiskResult`. ``estimate`` may block (the async block
+runs it off the control loop) but must not raise: failures are results with
+``valid=False`` and an ``error`` string.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses as dc
+import math
+from typing import Optional
+
+import numpy as np
+
+
+@dc.dataclass(frozen=True)
+class RiskQuery:
+    """What the controller sends at a capture step.
+
+    ``image`` is an (H, W, 3) uint8 RGB array, or None for backends that do not
+    need one. The ground-truth fields are there for the oracle only; vision
+    backends must not read them.
+    """
+
+    image: Optional[np.ndarray]
+    h_min: float                    # m^2, min_j h_j at capture
+    speed: float                    # m/s, commanded forward speed at capture
+    t_capture: float                # s, simulated time of the frame
+    context: str = ""               # the controller-side prompt, filled in
+    robot_pose: Optional[np.ndarray] = None          # (3,) x, y, psi
+    robot_velocity: Optional[np.ndarray] = None      # (2,) world-frame
+    obstacle_centers: Optional[np.ndarray] = None    # (n, 2)
+    obstacle_velocities: Optional[np.ndarray] = None  # (n, 2)
+    obstacle_radii: Optional[np.ndarray] = None      # (n,)
+    robot_radius: float = 0.3
+
+
+@dc.dataclass(frozen=True)
+class RiskResult:
+    """A risk in [0, 1] when ``valid``; otherwise ``risk`` is None and ``error`` says why."""
+
+    risk: Optional[float]
+    valid: bool
+    raw: str = ""
+    error: Optional[str] = None
+    latency_ms: dict = dc.field(default_factory=dict)
+
+    @staticmethod
+    def ok(risk: float, raw: str = "", latency_ms: Optional[dict] = None) -> RiskResult:
+        r = float(risk)
+        if not math.isfinite(r):
+            return RiskResult.invalid("non_finite", raw, latency_ms)
+        return RiskResult(min(1.0, max(0.0, r)), True, raw, None, dict(latency_ms or {}))
+
+    @staticmethod
+    def invalid(error: str, raw: str = "", latency_ms: Optional[dict] = None) -> RiskResult:
+        return RiskResult(None, False, raw, error, dict(latency_ms or {}))
+
+
+class RiskModel(abc.ABC):
+    """A risk estimator. Subclasses set ``name`` and ``needs_image``."""
+
+    name: str = "risk-model"
+    needs_image: bool = True
+
+    @abc.abstractmethod
+    def estimate(self, query: RiskQuery) -> RiskResult:
+        """Estimate the risk of ``query``; never raises."""
+
+    def describe(self) -> dict:
+        return {"name": self.name, "needs_image": self.needs_image}
+
+    def close(self) -> None:
+        """Release resources (threads, sessions, GPU memory)."""
+
+
+def safe_estimate(model: RiskModel, query: RiskQuery) -> RiskResult:
+    """Call ``model.estimate`` and turn any exception into an invalid result."""
+    try:
+        result = model.estimate(query)
+    except Exception as e:  # a backend bug must never reach the control loop
+        return RiskResult.invalid(f"exception: {type(e).__name__}: {e}")
+    if not isinstance(result, RiskResult):
+        return RiskResult.invalid(f"bad_result_type: {type(result).__name__}")
+    if result.valid and (result.risk is None or not math.isfinite(result.risk)):
+        return RiskResult.invalid("non_finite", result.raw, result.latency_ms)
+    return result

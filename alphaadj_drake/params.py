@@ -1,0 +1,239 @@
+"""Typed parameters of the AlphaAdj stack, one dataclass per block.
+
+Every dataclass is loadable with pydrake's ``yaml_load_typed`` and validates
+itself: ``validate()`` raises ``ValueError`` naming the field and the fix.
+Units are SI: metres, seconds, radians; alpha is in 1/s (the CBF
+condition is dh/dt >= -alpha * h with h in m^2).
+"""
+
+
+
+import dataclasses as dc
+import math
+
+CONTROL_RATE_HZ = 60.0
+CONTROL_DT = 1.0 / CONTROL_RATE_HZ
+
+
+def require_finite(owner: str, name: str, value, *, low=None, high=None,
+                   low_open=False) -> None:
+    """Raise ValueError naming ``owner.name`` unless value is finite and in range."""
+    where = f"{owner}.{name}"
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    if low is not None:
+        if low_open and not x > low:
+            raise ValueError(f"{where} must be > {low}, got {x}")
+        if not low_open and not x >= low:
+            raise ValueError(f"{where} must be >= {low}, got {x}")
+    if high is not None and not x <= high:
+        raise ValueError(f"{where} must be <= {high}, got {x}")
+
+
+@dc.dataclass
+class RobotParams:
+    """Differential-drive base (a Carter-like robot)."""
+
+    radius: float = 0.30            # R_R, m: circle that covers the base
+    v_max: float = 0.5              # m/s, |v| clamp
+    omega_max: float = 0.9          # rad/s, |omega| clamp
+    accel_max: float = 0.6          # m/s^2, |dv/dt| limit of the base
+    yaw_accel_max: float = 2.0      # rad/s^2, |domega/dt| limit of the base
+    lag_tau: float = 0.0            # s, optional first-order lag before the limits (0 = off)
+
+    def validate(self) -> None:
+        w = "robot"
+        require_finite(w, "radius", self.radius, low=0.0, low_open=True)
+        require_finite(w, "v_max", self.v_max, low=0.0, low_open=True)
+        require_finite(w, "omega_max", self.omega_max, low=0.0, low_open=True)
+        require_finite(w, "accel_max", self.accel_max, low=0.0, low_open=True)
+        require_finite(w, "yaw_accel_max", self.yaw_accel_max, low=0.0, low_open=True)
+        require_finite(w, "lag_tau", self.lag_tau, low=0.0)
+
+
+@dc.dataclass
+class CbfParams:
+    """The CBF-QP of eq. (QP)."""
+
+    padding: float = 0.10           # delta, m
+    v_max: float = 0.5              # ||u|| <= v_max, m/s
+    use_obstacle_velocity: bool = True  # the -dh/dc . c_dot term for moving obstacles
+
+    def validate(self) -> None:
+        require_finite("cbf", "padding", self.padding, low=0.0)
+        require_finite("cbf", "v_max", self.v_max, low=0.0, low_open=True)
+
+
+@dc.dataclass
+class NominalParams:
+    gain: float = 1.0               # 1/s, proportional gain toward the goal
+    v_max: float = 0.5              # m/s
+    circulation_gain: float = 0.4   # bend around the closest obstacle ahead (0 = the paper's)
+    circulation_range: float = 1.5  # m of clearance within which the bend acts
+
+    def validate(self) -> None:
+        require_finite("nominal", "gain", self.gain, low=0.0, low_open=True)
+        require_finite("nominal", "v_max", self.v_max, low=0.0, low_open=True)
+        require_finite("nominal", "circulation_gain", self.circulation_gain, low=0.0)
+        require_finite("nominal", "circulation_range", self.circulation_range, low=0.0,
+                       low_open=True)
+
+
+@dc.dataclass
+class UnicycleParams:
+    """u_safe -> (v, omega). ``mode`` is 'heading' (the paper's) or 'lookahead'."""
+
+    mode: str = "heading"
+    heading_gain: float = 2.5       # 1/s, omega = k * heading error ('heading' mode)
+    lookahead: float = 0.15         # m, look-ahead distance l ('lookahead' mode)
+
+    def validate(self) -> None:
+        if self.mode not in ("heading", "lookahead"):
+            raise ValueError(
+                f"unicycle.mode must be 'heading' or 'lookahead', got {self.mode!r}")
+        require_finite("unicycle", "heading_gain", self.heading_gain, low=0.0, low_open=True)
+        require_finite("unicycle", "lookahead", self.lookahead, low=0.0, low_open=True)
+
+
+@dc.dataclass
+class RiskMapParams:
+    """Eq. (risk_to_alpha): alpha_vlm = a_min + (a_max - a_min) (1 - r)^gamma."""
+
+    alpha_min: float = 0.4
+    alpha_max: float = 10.0
+    gamma: float = 1.5
+
+    def validate(self) -> None:
+        require_finite("risk_map", "alpha_min", self.alpha_min, low=0.0, low_open=True)
+        require_finite("risk_map", "alpha_max", self.alpha_max, low=0.0, low_open=True)
+        require_finite("risk_map", "gamma", self.gamma, low=0.0, low_open=True)
+        if self.alpha_max < self.alpha_min:
+            raise ValueError("risk_map.alpha_max must be >= risk_map.alpha_min, "
+                             f"got {self.alpha_max} < {self.alpha_min}")
+
+
+@dc.dataclass
+class CapParams:
+    """Eqs. (margin_norm)-(cap_speed), shared by the soft and the hard cap."""
+
+    alpha_near_soft: float = 0.5
+    alpha_near_hard: float = 0.3
+    alpha_far: float = 10.0
+    m_safe: float = 3.0             # M_safe, m
+    gamma_c: float = 2.0
+    g_v: float = 1.0                # G_v
+    v_ref: float = 0.5              # V_max of eta(v), m/s
+
+    def validate(self) -> None:
+        w = "cap"
+        for name in ("alpha_near_soft", "alpha_near_hard", "alpha_far"):
+            require_finite(w, name, getattr(self, name), low=0.0, low_open=True)
+        require_finite(w, "m_safe", self.m_safe, low=0.0, low_open=True)
+        require_finite(w, "gamma_c", self.gamma_c, low=0.0, low_open=True)
+        require_finite(w, "g_v", self.g_v, low=0.0)
+        require_finite(w, "v_ref", self.v_ref, low=0.0, low_open=True)
+        if not self.alpha_near_hard < self.alpha_near_soft:
+            raise ValueError("cap.alpha_near_hard must be < cap.alpha_near_soft, got "
+                             f"{self.alpha_near_hard} >= {self.alpha_near_soft}")
+        if not self.alpha_near_soft <= self.alpha_far:
+            raise ValueError("cap.alpha_far must be >= cap.alpha_near_soft, got "
+                             f"{self.alpha_far} < {self.alpha_near_soft}")
+
+
+@dc.dataclass
+class FusionParams:
+    t_stale: float = 1.5            # T_stale, s
+    # 'capture': age of the frame the estimate describes (default, safer);
+    # 'receipt': the paper's t - t_received.
+    staleness_clock: str = "capture"
+
+    def validate(self) -> None:
+        require_finite("fusion", "t_stale", self.t_stale, low=0.0, low_open=True)
+        if self.staleness_clock not in ("capture", "receipt"):
+            raise ValueError("fusion.staleness_clock must be 'capture' or 'receipt', "
+                             f"got {self.staleness_clock!r}")
+
+
+@dc.dataclass
+class LatencyParams:
+    """How the VLM's answers are delayed. ``mode`` is 'modeled' or 'wall'."""
+
+    mode: str = "modeled"
+    mean_s: float = 0.695           # the paper's mean round trip
+    cv: float = 0.15                # coefficient of variation (lognormal); 0 = fixed
+    timeout_s: float = 5.0          # a backend slower than this is a failed query
+    max_in_flight: int = 2          # requests outstanding at once (0.695 s > 0.5 s period)
+    extra_delay_s: float = 0.0      # fault injection: added to every answer
+    drop_prob: float = 0.0          # fault injection: answer lost
+    outlier_prob: float = 0.0       # fault injection: answer replaced by U(0, 1)
+
+    def validate(self) -> None:
+        w = "latency"
+        if self.mode not in ("modeled", "wall"):
+            raise ValueError(f"latency.mode must be 'modeled' or 'wall', got {self.mode!r}")
+        require_finite(w, "mean_s", self.mean_s, low=0.0)
+        require_finite(w, "cv", self.cv, low=0.0, high=5.0)
+        require_finite(w, "timeout_s", self.timeout_s, low=0.0, low_open=True)
+        if not isinstance(self.max_in_flight, int) or self.max_in_flight < 1:
+            raise ValueError(f"latency.max_in_flight must be an int >= 1, got {self.max_in_flight!r}")
+        require_finite(w, "extra_delay_s", self.extra_delay_s, low=0.0)
+        require_finite(w, "drop_prob", self.drop_prob, low=0.0, high=1.0)
+        require_finite(w, "outlier_prob", self.outlier_prob, low=0.0, high=1.0)
+
+
+@dc.dataclass
+class QueryParams:
+    every_n_steps: int = 30         # N: one frame per 0.5 s at 60 Hz
+
+    def validate(self) -> None:
+        if not isinstance(self.every_n_steps, int) or self.every_n_steps < 1:
+            raise ValueError(
+                f"query.every_n_steps must be an int >= 1, got {self.every_n_steps!r}")
+
+
+@dc.dataclass
+class CameraParams:
+    width: int = 320
+    height: int = 240
+    fov_y_deg: float = 60.0
+    mount_height: float = 0.45      # m above the floor
+    mount_forward: float = 0.20     # m ahead of the base centre
+    pitch_down_deg: float = 8.0
+
+    def validate(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or not 16 <= v <= 4096:
+                raise ValueError(f"camera.{name} must be an int in [16, 4096], got {v!r}")
+        require_finite("camera", "fov_y_deg", self.fov_y_deg, low=1.0, high=170.0)
+        require_finite("camera", "mount_height", self.mount_height, low=0.0, low_open=True)
+        require_finite("camera", "mount_forward", self.mount_forward)
+        require_finite("camera", "pitch_down_deg", self.pitch_down_deg, low=-60.0, high=60.0)
+
+
+@dc.dataclass
+class AlphaAdjParams:
+    """Everything, chosen once for every method and scenario (see README)."""
+
+    robot: RobotParams = dc.field(default_factory=RobotParams)
+    cbf: CbfParams = dc.field(default_factory=CbfParams)
+    nominal: NominalParams = dc.field(default_factory=NominalParams)
+    unicycle: UnicycleParams = dc.field(default_factory=UnicycleParams)
+    risk_map: RiskMapParams = dc.field(default_factory=RiskMapParams)
+    cap: CapParams = dc.field(default_factory=CapParams)
+    fusion: FusionParams = dc.field(default_factory=FusionParams)
+    latency: LatencyParams = dc.field(default_factory=LatencyParams)
+    query: QueryParams = dc.field(default_factory=QueryParams)
+    camera: CameraParams = dc.field(default_factory=CameraParams)
+
+    def validate(self) -> "AlphaAdjParams":
+        for f in dc.fields(self):
+            getattr(self, f.name).validate()
+        return self
+
+    def to_dict(self) -> dict:
+        return dc.asdict(self)

@@ -1,0 +1,287 @@
+"""The asynchronous VLM risk block: capture, submit, zero-order hold, staleness.
+
+Every N control steps it captures the RGB frame and the context (h_min, v) and
+submits them to a risk backend on a worker thread; the 60 Hz loop never
+waits for it in ``wall`` mode. The newest valid estimate is held. Invalid
+answers (no estimate, errors, timeouts, drops) never refresh it; they are
+counted.
+
+Latency modes (``LatencyParams.mode``):
+- ``modeled``: an answer becomes visible at t_capture + L in simulated time, L
+  drawn from a lognormal seeded by (seed, request id). When it falls due the
+  block waits (up to ``timeout_s`` of wall time) for the backend, so the run
+  does not depend on the machine's speed: it is bit-identical for a seed.
+  An L beyond ``timeout_s`` is a timeout. Fault injection (extra delay, drop,
+  outlier) is drawn from the same seeded stream.
+- ``wall``: answers are used at the first control step after they actually
+  arrive; pace the simulator at real time. A backend slower than
+  ``timeout_s`` is abandoned and counted as a timeout.
+
+At most ``max_in_flight`` requests are outstanding. A frame captured while
+that many are in flight is skipped (counted as ``skipped_busy``), not
+queued: a queued frame would only deliver older information later.
+
+Staleness is dated by the capture time of the held estimate's frame by
+default (``t_vlm`` = t_captured): an answer that arrives late about an old
+frame is old. ``staleness_clock='receipt'`` gives the paper's definition
+(t_vlm = t_received), which counts latency as freshness.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import dataclasses as dc
+import math
+import threading
+import time
+from typing import Optional
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from alphaadj_drake.models.base import RiskModel, RiskQuery, RiskResult, safe_estimate
+from alphaadj_drake.models.prompt import controller_context
+from alphaadj_drake.params import CONTROL_DT, LatencyParams, QueryParams
+from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
+
+NEVER = -math.inf
+
+
+class _Immutable:
+    """Frozen state records: Drake clones abstract state every update; sharing is safe."""
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dc.dataclass(frozen=True)
+class PendingRequest(_Immutable):
+    request_id: int
+    t_capture: float
+    t_due: float            # modeled: when the answer becomes visible; wall: nan
+    wall_submit: float
+    modeled_latency_s: float
+    drop: bool
+    outlier_risk: Optional[float]
+
+
+@dc.dataclass(frozen=True)
+class EstimatorCounters(_Immutable):
+    requests: int = 0
+    valid: int = 0
+    invalid: int = 0
+    skipped_busy: int = 0
+    timeouts: int = 0
+    dropped: int = 0
+    outliers: int = 0
+
+
+@dc.dataclass(frozen=True)
+class EstimatorState(_Immutable):
+    pending: tuple = ()
+    next_id: int = 0
+    counters: EstimatorCounters = EstimatorCounters()
+
+
+def draw_modeled_latency(rng: np.random.Generator, mean_s: float, cv: float) -> float:
+    """A lognormal round trip with the given mean and coefficient of variation (cv=0: fixed)."""
+    if cv <= 0.0 or mean_s <= 0.0:
+        return float(mean_s)
+    sigma2 = math.log1p(cv * cv)
+    return float(rng.lognormal(math.log(mean_s) - 0.5 * sigma2, math.sqrt(sigma2)))
+
+
+class AsyncRiskEstimator(LeafSystem):
+    """Inputs: ``image`` (ImageRgba8U, only when the backend needs one), ``robot_state``,
+    ``planar_velocity``, ``obstacle_states``, ``h_min``, ``command`` (v, omega; v is the context's speed).
+
+    Outputs: ``risk`` (held), ``t_vlm`` (the time staleness is measured from),
+    ``t_received`` and ``t_captured`` of the held estimate (-inf before the first).
+    """
+
+    def __init__(self, backend: RiskModel, *, query: QueryParams, latency: LatencyParams,
+                 obstacle_radii, robot_radius: float, seed: int = 0,
+                 staleness_clock: str = "capture", initial_risk: float = 1.0,
+                 record_frames: bool = False, dt: float = CONTROL_DT):
+        super().__init__()
+        query.validate()
+        latency.validate()
+        if staleness_clock not in ("capture", "receipt"):
+            raise ValueError("fusion.staleness_clock must be 'capture' or 'receipt', "
+                             f"got {staleness_clock!r}")
+        self._backend = backend
+        self._query = query
+        self._lat = latency
+        self._seed = int(seed)
+        self._dt = dt
+        self._clock = staleness_clock
+        self._radii = np.asarray(obstacle_radii, float)
+        self._robot_radius = float(robot_radius)
+        self._record_frames = record_frames
+        n = len(self._radii)
+
+        self.needs_image = bool(backend.needs_image)
+        if self.needs_image:
+            from pydrake.systems.sensors import ImageRgba8U
+            self.DeclareAbstractInputPort("image", AbstractValue.Make(ImageRgba8U()))
+        self.DeclareVectorInputPort("robot_state", 3)
+        self.DeclareVectorInputPort("planar_velocity", 2)
+        self.DeclareVectorInputPort("obstacle_states", 4 * n)
+        self.DeclareVectorInputPort("h_min", 1)
+        self.DeclareVectorInputPort("command", 2)
+
+        # [risk, t_received, t_captured] of the held estimate.
+        self._held = self.DeclareDiscreteState(BasicVector([initial_risk, NEVER, NEVER]))
+        self._async = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(dt, 0.0, self._update)
+        held = {self.discrete_state_ticket(self._held)}
+        self.DeclareVectorOutputPort("risk", 1, self._calc_risk, held)
+        self.DeclareVectorOutputPort("t_vlm", 1, self._calc_t_vlm, held)
+        self.DeclareVectorOutputPort("t_received", 1, self._calc_t_received, held)
+        self.DeclareVectorOutputPort("t_captured", 1, self._calc_t_captured, held)
+
+        # Outside the context, like an LCM receive buffer: the futures in flight,
+        # and a log for the metrics. One estimator serves one simulation.
+        self._executor = cf.ThreadPoolExecutor(max_workers=latency.max_in_flight,
+                                               thread_name_prefix="risk-backend")
+        self._futures: dict[int, cf.Future] = {}
+        self._abandoned: list[cf.Future] = []
+        self._lock = threading.Lock()
+        self.latencies_ms: list[float] = []
+        self.errors: collections.Counter = collections.Counter()
+        self.frames: dict[int, list] = {}
+
+    # ------------------------------------------------------------ outputs
+    def _calc_risk(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._held).get_value()[0])
+
+    def _calc_t_vlm(self, context, output: BasicVector):
+        held = context.get_discrete_state(self._held).get_value()
+        output.SetAtIndex(0, held[2] if self._clock == "capture" else held[1])
+
+    def _calc_t_received(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._held).get_value()[1])
+
+    def _calc_t_captured(self, context, output: BasicVector):
+        output.SetAtIndex(0, context.get_discrete_state(self._held).get_value()[2])
+
+    # ------------------------------------------------------------ update
+    def counters(self, context) -> EstimatorCounters:
+        return context.get_abstract_state(int(self._async)).get_value().counters
+
+    def _update(self, context, state):
+        t = context.get_time()
+        step = int(round(t / self._dt))
+        st: EstimatorState = context.get_abstract_state(int(self._async)).get_value()
+        held = np.array(context.get_discrete_state(self._held).get_value())
+        counters = dict(st.counters.__dict__)
+        keep = []
+        for req in st.pending:
+            result = self._collect(req, t)
+            if result is None:
+                keep.append(req)
+                continue
+            if result.valid and req.t_capture > held[2]:
+                held[:] = (result.risk, t, req.t_capture)
+                counters["valid"] += 1
+            elif result.valid:
+                counters["valid"] += 1  # valid, but older than the held one
+            else:
+                counters["invalid"] += 1
+                if result.error == "timeout":
+                    counters["timeouts"] += 1
+                elif result.error == "dropped":
+                    counters["dropped"] += 1
+                self.errors[str(result.error)] += 1
+            if result.valid and req.outlier_risk is not None:
+                counters["outliers"] += 1
+            if req.request_id in self.frames:
+                self.frames[req.request_id][2] = result.risk
+        next_id = st.next_id
+        if step % self._query.every_n_steps == 0:
+            if len(keep) + self._running_abandoned() < self._lat.max_in_flight:
+                keep.append(self._submit(context, next_id, t))
+                next_id += 1
+                counters["requests"] += 1
+            else:
+                counters["skipped_busy"] += 1
+        state.get_mutable_discrete_state().set_value(int(self._held), held)
+        state.get_mutable_abstract_state(int(self._async)).set_value(
+            EstimatorState(tuple(keep), next_id, EstimatorCounters(**counters)))
+
+    def _running_abandoned(self) -> int:
+        if self._lat.mode == "modeled":
+            return 0
+        self._abandoned = [f for f in self._abandoned if not f.done()]
+        return len(self._abandoned)
+
+    def _submit(self, context, request_id: int, t: float) -> PendingRequest:
+        rng = np.random.default_rng([self._seed, request_id, 0xA5])
+        lat = self._lat
+        modeled = draw_modeled_latency(rng, lat.mean_s, lat.cv) + lat.extra_delay_s
+        drop = bool(rng.random() < lat.drop_prob)
+        outlier = float(rng.random()) if rng.random() < lat.outlier_prob else None
+        query = self._make_query(context, t)
+        if self._record_frames and query.image is not None:
+            self.frames[request_id] = [t, query.image, None]
+        self._futures[request_id] = self._executor.submit(safe_estimate, self._backend, query)
+        t_due = t + modeled if lat.mode == "modeled" else math.nan
+        return PendingRequest(request_id, t, t_due, time.monotonic(), modeled, drop, outlier)
+
+    def _make_query(self, context, t: float) -> RiskQuery:
+        image = None
+        if self.needs_image:
+            image = np.array(self.GetInputPort("image").Eval(context).data[:, :, :3])
+        x = self.GetInputPort("robot_state").Eval(context)
+        centers, velocities = unpack_obstacle_states(
+            self.GetInputPort("obstacle_states").Eval(context))
+        h_min = float(self.GetInputPort("h_min").Eval(context)[0])
+        v = float(self.GetInputPort("command").Eval(context)[0])
+        return RiskQuery(
+            image=image, h_min=h_min, speed=v, t_capture=t, context=controller_context(h_min, v),
+            robot_pose=np.array(x), robot_velocity=np.array(
+                self.GetInputPort("planar_velocity").Eval(context)),
+            obstacle_centers=centers.copy(), obstacle_velocities=velocities.copy(),
+            obstacle_radii=self._radii, robot_radius=self._robot_radius)
+
+    def _collect(self, req: PendingRequest, t: float) -> Optional[RiskResult]:
+        """The answer if it is visible at t, else None (still pending)."""
+        future = self._futures[req.request_id]
+        lat = self._lat
+        if lat.mode == "modeled":
+            if t + 1e-9 < req.t_due:
+                return None
+            del self._futures[req.request_id]
+            if req.modeled_latency_s > lat.timeout_s:
+                future.cancel()
+                return RiskResult.invalid("timeout")
+            try:
+                result = future.result(timeout=lat.timeout_s)
+            except cf.TimeoutError:
+                return RiskResult.invalid("timeout")
+            self.latencies_ms.append(1000.0 * req.modeled_latency_s)
+            if req.drop:
+                return RiskResult.invalid("dropped", result.raw)
+            if req.outlier_risk is not None and result.valid:
+                return RiskResult.ok(req.outlier_risk, raw=f"outlier (was {result.risk})")
+            return result
+        if future.done():
+            del self._futures[req.request_id]
+            self.latencies_ms.append(1000.0 * (time.monotonic() - req.wall_submit))
+            return future.result()
+        if time.monotonic() - req.wall_submit > lat.timeout_s:
+            del self._futures[req.request_id]
+            self._abandoned.append(future)
+            return RiskResult.invalid("timeout")
+        return None
+
+    def recorded_frames(self) -> list:
+        """[(t_capture, rgb (H, W, 3) uint8, risk or None)] in capture order."""
+        return [tuple(v) for _, v in sorted(self.frames.items())]
+
+    def close(self) -> None:
+        for f in self._futures.values():
+            f.cancel()
+        self._executor.shutdown(wait=False, cancel_futures=True)

@@ -1,0 +1,155 @@
+"""The CBF-QP safety filter of eq. (QP), built once and updated in place.
+
+    min_u 1/2 ||u - u_nom||^2
+    s.t.  2 (p - c_j)^T (u - c_dot_j) >= -alpha h_j     for every obstacle j
+          ||u|| <= v_max                                  (a Lorentz cone)
+
+Solved by Clarabel. An infeasible or failed solve, or non-finite inputs, never
+produce NaN: the controller takes the fallback and reports it on ``qp_status``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
+from alphaadj_drake.systems.safety_geometry import barrier_values
+
+
+class QpStatus(enum.IntEnum):
+    SOLVED = 0
+    FALLBACK_BRAKE = 1     # infeasible or failed; u = 0
+    FALLBACK_ESCAPE = 2    # infeasible; u points away from the violated obstacles at v_max
+    BAD_INPUT = 3          # a non-finite input; u = 0
+
+
+def cbf_constraints(p, centers, velocities, radii_sum, alpha):
+    """Rows of A u >= b: A_j = 2 (p - c_j)^T, b_j = -alpha h_j + 2 (p - c_j)^T c_dot_j."""
+    p = np.asarray(p[:2], float)
+    d = p - np.asarray(centers, float).reshape(-1, 2)
+    A = 2.0 * d
+    h = barrier_values(p, centers, radii_sum)
+    b = -alpha * h + np.einsum("ij,ij->i", A, np.asarray(velocities, float).reshape(-1, 2))
+    return A, b
+
+
+def fallback_velocity(p, centers, A, b, v_max):
+    """Brake, or escape at v_max along the summed normals of the constraints u = 0 violates."""
+    violated = b > 0.0
+    if not np.any(violated):
+        return np.zeros(2), QpStatus.FALLBACK_BRAKE
+    normals = np.asarray(p[:2], float) - np.asarray(centers, float).reshape(-1, 2)[violated]
+    lengths = np.linalg.norm(normals, axis=1)
+    ok = lengths > 1e-9
+    if not np.any(ok):
+        return np.zeros(2), QpStatus.FALLBACK_BRAKE
+    e = np.sum(normals[ok] / lengths[ok, None] * b[violated][ok, None], axis=0)
+    norm = float(np.linalg.norm(e))
+    if norm < 1e-12:
+        return np.zeros(2), QpStatus.FALLBACK_BRAKE
+    return e * (v_max / norm), QpStatus.FALLBACK_ESCAPE
+
+
+class CbfQp:
+    """The MathematicalProgram, built once for n obstacles; ``solve`` updates it in place."""
+
+    def __init__(self, num_obstacles: int, v_max: float):
+        self.v_max = float(v_max)
+        self.prog = MathematicalProgram()
+        self.u = self.prog.NewContinuousVariables(2, "u")
+        self._cost = self.prog.AddQuadraticCost(np.eye(2), np.zeros(2), self.u, is_convex=True)
+        self._cbf = None
+        if num_obstacles > 0:
+            self._cbf = self.prog.AddLinearConstraint(
+                np.zeros((num_obstacles, 2)), np.full(num_obstacles, -np.inf),
+                np.full(num_obstacles, np.inf), self.u)
+        A_cone = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+        self.prog.AddLorentzConeConstraint(A_cone, np.array([self.v_max, 0.0, 0.0]), self.u)
+        self._solver = ClarabelSolver()
+        self._eye = np.eye(2)
+
+    def solve(self, u_nom, A, b):
+        """(u, status). A u >= b; A has one row per obstacle."""
+        self._cost.evaluator().UpdateCoefficients(self._eye, -np.asarray(u_nom, float), 0.0,
+                                                  is_convex=True)
+        if self._cbf is not None:
+            self._cbf.evaluator().UpdateCoefficients(A, b, np.full(len(b), np.inf))
+        result = self._solver.Solve(self.prog)
+        if not result.is_success():
+            return None, QpStatus.FALLBACK_BRAKE
+        u = result.GetSolution(self.u)
+        if not np.all(np.isfinite(u)):
+            return None, QpStatus.FALLBACK_BRAKE
+        return u, QpStatus.SOLVED
+
+
+def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
+    """The safe velocity and its status; never NaN."""
+    p = np.asarray(p, float)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(u_nom)) and math.isfinite(alpha)
+            and np.all(np.isfinite(centers)) and np.all(np.isfinite(velocities))):
+        return np.zeros(2), QpStatus.BAD_INPUT
+    A, b = cbf_constraints(p, centers, velocities, radii_sum, max(0.0, alpha))
+    u, status = qp.solve(u_nom, A, b)
+    if u is None:
+        u, status = fallback_velocity(p, centers, A, b, qp.v_max)
+    # Clarabel's tolerance can put ||u|| a hair above v_max.
+    speed = float(np.hypot(u[0], u[1]))
+    if speed > qp.v_max:
+        u = u * (qp.v_max / speed)
+    return u, status
+
+
+class CbfQpController(LeafSystem):
+    """Inputs ``robot_state``, ``obstacle_states``, ``u_nom``, ``alpha_final``;
+    outputs ``u_safe`` and ``qp_status`` (a QpStatus value).
+
+    With ``lookahead`` l > 0 the barrier guards p + l [cos psi, sin psi] with
+    radii grown by l (pair it with UnicycleCommand's 'lookahead' mode).
+    """
+
+    def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
+                 *, lookahead: float = 0.0, use_obstacle_velocity: bool = True):
+        super().__init__()
+        radii = np.asarray(obstacle_radii, float)
+        self._radii_sum = radii + robot_radius + padding + lookahead
+        self._lookahead = float(lookahead)
+        self._use_obstacle_velocity = use_obstacle_velocity
+        self._qp = CbfQp(len(radii), v_max)
+        self.DeclareVectorInputPort("robot_state", 3)
+        self.DeclareVectorInputPort("obstacle_states", 4 * len(radii))
+        self.DeclareVectorInputPort("u_nom", 2)
+        self.DeclareVectorInputPort("alpha_final", 1)
+        self._solution = self.DeclareCacheEntry(
+            "cbf_qp_solution",
+            ValueProducer(allocate=lambda: AbstractValue.Make(BasicVector(3)),
+                          calc=self._calc_solution),
+            {self.all_input_ports_ticket()})
+        tickets = {self._solution.ticket()}
+        self.DeclareVectorOutputPort("u_safe", 2, self._calc_u_safe, tickets)
+        self.DeclareVectorOutputPort("qp_status", 1, self._calc_qp_status, tickets)
+
+    def _calc_solution(self, context, value):
+        x = self.get_input_port(0).Eval(context)
+        centers, velocities = unpack_obstacle_states(self.get_input_port(1).Eval(context))
+        if not self._use_obstacle_velocity:
+            velocities = np.zeros_like(velocities)
+        u_nom = self.get_input_port(2).Eval(context)
+        alpha = float(self.get_input_port(3).Eval(context)[0])
+        p = np.asarray(x[:2], float)
+        if self._lookahead > 0.0:
+            p = p + self._lookahead * np.array([math.cos(x[2]), math.sin(x[2])])
+        u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum, alpha)
+        value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
+
+    def _calc_u_safe(self, context, output: BasicVector):
+        output.SetFromVector(self._solution.Eval(context).get_value()[:2])
+
+    def _calc_qp_status(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._solution.Eval(context).get_value()[2])

@@ -1,0 +1,63 @@
+"""Geometric safety quantities shared by the cap, the risk context and the monitor."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
+
+
+def barrier_values(p, centers, radii_sum) -> np.ndarray:
+    """h_j = ||p - c_j||^2 - R_sum_j^2 (eq. hj)."""
+    d = np.asarray(centers, float).reshape(-1, 2) - np.asarray(p[:2], float)
+    return np.einsum("ij,ij->i", d, d) - np.asarray(radii_sum, float) ** 2
+
+
+def clearances(p, centers, radii) -> np.ndarray:
+    """Distance from the circle of radius ``radii`` around each centre to p."""
+    d = np.asarray(centers, float).reshape(-1, 2) - np.asarray(p[:2], float)
+    return np.hypot(d[:, 0], d[:, 1]) - np.asarray(radii, float)
+
+
+class SafetyGeometry(LeafSystem):
+    """Inputs ``robot_state``, ``velocity`` (v, omega), ``obstacle_states``.
+
+    Outputs ``margin`` m (m, to the padded safety boundary of the closest
+    obstacle; s = 0 there), ``h_min`` (m^2), ``clearance`` (m, robot circle to
+    obstacle surface; < 0 is a collision) and ``speed`` (forward speed, m/s).
+    Without obstacles m, h_min and clearance are +inf.
+    """
+
+    def __init__(self, obstacle_radii, robot_radius: float, padding: float):
+        super().__init__()
+        self._radii_body = np.asarray(obstacle_radii, float) + robot_radius
+        self._radii_sum = self._radii_body + padding
+        n = len(self._radii_sum)
+        self.DeclareVectorInputPort("robot_state", 3)
+        self.DeclareVectorInputPort("velocity", 2)
+        self.DeclareVectorInputPort("obstacle_states", 4 * n)
+        self.DeclareVectorOutputPort("margin", 1, self._calc_margin)
+        self.DeclareVectorOutputPort("h_min", 1, self._calc_h_min)
+        self.DeclareVectorOutputPort("clearance", 1, self._calc_clearance)
+        self.DeclareVectorOutputPort("speed", 1, self._calc_speed)
+
+    def _inputs(self, context):
+        p = self.get_input_port(0).Eval(context)
+        centers, _ = unpack_obstacle_states(self.get_input_port(2).Eval(context))
+        return p, centers
+
+    def _calc_margin(self, context, output: BasicVector):
+        p, c = self._inputs(context)
+        output.SetAtIndex(0, float(np.min(clearances(p, c, self._radii_sum))) if len(c) else np.inf)
+
+    def _calc_h_min(self, context, output: BasicVector):
+        p, c = self._inputs(context)
+        output.SetAtIndex(0, float(np.min(barrier_values(p, c, self._radii_sum))) if len(c) else np.inf)
+
+    def _calc_clearance(self, context, output: BasicVector):
+        p, c = self._inputs(context)
+        output.SetAtIndex(0, float(np.min(clearances(p, c, self._radii_body))) if len(c) else np.inf)
+
+    def _calc_speed(self, context, output: BasicVector):
+        output.SetAtIndex(0, self.get_input_port(1).Eval(context)[0])

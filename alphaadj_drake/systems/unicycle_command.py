@@ -1,0 +1,48 @@
+"""u_safe (world-frame velocity) -> differential-drive command (v, omega).
+
+'heading' (the paper's): turn toward u and drive at the part of ||u|| along the
+heading. 'lookahead': steer the point p_l = p + l h, so that
+v = h . u and omega = h_perp . u / l; the CBF then guards p_l with its radius
+grown by l, which makes the point model exact for the unicycle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from alphaadj_drake.params import UnicycleParams
+
+
+def velocity_to_unicycle(u: np.ndarray, psi: float, params: UnicycleParams) -> np.ndarray:
+    ux, uy = float(u[0]), float(u[1])
+    if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(psi)):
+        return np.zeros(2)
+    c, s = math.cos(psi), math.sin(psi)
+    if params.mode == "lookahead":
+        return np.array([c * ux + s * uy, (-s * ux + c * uy) / params.lookahead])
+    speed = math.hypot(ux, uy)
+    if speed < 1e-9:
+        return np.zeros(2)
+    err = math.atan2(uy, ux) - psi
+    err = math.atan2(math.sin(err), math.cos(err))
+    return np.array([speed * max(0.0, math.cos(err)), params.heading_gain * err])
+
+
+class UnicycleCommand(LeafSystem):
+    """Inputs ``robot_state`` (x, y, psi) and ``u_safe`` -> output ``command`` (v, omega)."""
+
+    def __init__(self, params: UnicycleParams):
+        super().__init__()
+        params.validate()
+        self._p = params
+        self.DeclareVectorInputPort("robot_state", 3)
+        self.DeclareVectorInputPort("u_safe", 2)
+        self.DeclareVectorOutputPort("command", 2, self._calc_command)
+
+    def _calc_command(self, context, output: BasicVector):
+        psi = self.get_input_port(0).Eval(context)[2]
+        u = self.get_input_port(1).Eval(context)
+        output.SetFromVector(velocity_to_unicycle(u, psi, self._p))

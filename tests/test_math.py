@@ -1,0 +1,98 @@
+"""The pure functions: boundedness, monotonicity and the limits the paper states."""
+
+import math
+
+import numpy as np
+import pytest
+
+from alphaadj_drake.params import CapParams, RiskMapParams
+from alphaadj_drake.systems.alpha_cap import alpha_cap, margin_norm, speed_scale
+from alphaadj_drake.systems.alpha_fusion import fuse, is_stale
+from alphaadj_drake.systems.risk_to_alpha import risk_to_alpha
+
+RM = RiskMapParams()
+CAP = CapParams()
+
+
+def cap(m, v, near=CAP.alpha_near_soft):
+    return alpha_cap(m, v, alpha_near=near, alpha_far=CAP.alpha_far, m_safe=CAP.m_safe,
+                     gamma_c=CAP.gamma_c, g_v=CAP.g_v, v_ref=CAP.v_ref)
+
+
+@pytest.mark.parametrize("gamma", [0.5, 1.0, 1.5, 3.0])
+def test_risk_to_alpha_bounded_monotone_and_endpoints(gamma):
+    r = np.linspace(0, 1, 201)
+    a = np.array([risk_to_alpha(x, RM.alpha_min, RM.alpha_max, gamma) for x in r])
+    assert np.all(a >= RM.alpha_min - 1e-12) and np.all(a <= RM.alpha_max + 1e-12)
+    assert np.all(np.diff(a) < 0), "higher risk must give strictly lower alpha"
+    assert a[0] == pytest.approx(RM.alpha_max) and a[-1] == pytest.approx(RM.alpha_min)
+
+
+def test_risk_to_alpha_clips_out_of_range_and_nan_is_conservative():
+    args = (RM.alpha_min, RM.alpha_max, RM.gamma)
+    assert risk_to_alpha(-3.0, *args) == pytest.approx(RM.alpha_max)
+    assert risk_to_alpha(7.0, *args) == pytest.approx(RM.alpha_min)
+    assert risk_to_alpha(math.nan, *args) == RM.alpha_min
+
+
+def test_risk_to_alpha_gamma_shapes_sensitivity():
+    # Larger gamma: alpha drops faster for the same moderate risk.
+    lo = risk_to_alpha(0.3, RM.alpha_min, RM.alpha_max, 0.5)
+    hi = risk_to_alpha(0.3, RM.alpha_min, RM.alpha_max, 3.0)
+    assert hi < lo
+
+
+def test_margin_norm_zero_at_boundary_one_beyond_m_safe():
+    assert margin_norm(0.0, 2.0) == 0.0
+    assert margin_norm(-0.5, 2.0) == 0.0
+    assert margin_norm(1.0, 2.0) == pytest.approx(0.5)
+    assert margin_norm(2.0, 2.0) == 1.0 and margin_norm(50.0, 2.0) == 1.0
+    assert margin_norm(math.inf, 2.0) == 1.0
+    assert margin_norm(math.nan, 2.0) == 0.0
+
+
+def test_speed_scale_eta():
+    assert speed_scale(0.0, 1.0, 0.5) == 1.0
+    assert speed_scale(-0.3, 1.0, 0.5) == 1.0, "negative speed must not loosen the cap"
+    assert speed_scale(0.5, 1.0, 0.5) == pytest.approx(0.5)
+    v = np.linspace(0, 0.5, 50)
+    assert np.all(np.diff([speed_scale(x, 1.0, 0.5) for x in v]) < 0)
+
+
+def test_cap_bounded_monotone_in_margin_and_speed():
+    ms = np.linspace(0, 4, 81)
+    for v in (0.0, 0.25, 0.5):
+        caps = np.array([cap(m, v) for m in ms])
+        assert np.all(caps >= CAP.alpha_near_soft - 1e-12) and np.all(caps <= CAP.alpha_far + 1e-12)
+        assert np.all(np.diff(caps) >= -1e-12), "more clearance must never tighten the cap"
+    for m in (0.3, 1.0, 3.0):
+        caps = [cap(m, v) for v in np.linspace(0, 0.5, 11)]
+        assert np.all(np.diff(caps) <= 1e-12), "more speed must never loosen the cap"
+    assert cap(0.0, 0.0) == pytest.approx(CAP.alpha_near_soft)
+    assert cap(10.0, 0.0) == pytest.approx(CAP.alpha_far)
+
+
+def test_hard_cap_is_never_above_soft_cap():
+    for m in np.linspace(0, 3, 31):
+        for v in (0.0, 0.5):
+            assert cap(m, v, CAP.alpha_near_hard) <= cap(m, v, CAP.alpha_near_soft) + 1e-12
+    assert cap(0.0, 0.0, CAP.alpha_near_hard) < cap(0.0, 0.0, CAP.alpha_near_soft)
+
+
+def test_fusion_fresh_is_min_with_soft_cap_and_stale_is_hard_cap():
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        a_vlm, soft = rng.uniform(0.05, 1.0, 2)
+        hard = soft * rng.uniform(0.2, 1.0)
+        fresh = fuse(a_vlm, soft, hard, stale=False)
+        assert fresh <= soft and fresh <= a_vlm and fresh == min(a_vlm, soft)
+        assert fuse(a_vlm, soft, hard, stale=True) == hard
+    assert fuse(math.nan, 0.3, 0.1, stale=False) == 0.1
+
+
+def test_is_stale_threshold_and_no_estimate():
+    assert not is_stale(10.0, 9.0, 1.5)
+    assert not is_stale(10.5, 9.0, 1.5)
+    assert is_stale(10.51, 9.0, 1.5)
+    assert is_stale(0.0, -math.inf, 1.5)
+    assert is_stale(3.0, math.nan, 1.5)
