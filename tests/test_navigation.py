@@ -11,7 +11,13 @@ from alphaadj_drake.diagrams.navigation import build_navigation_diagram, parse_m
 from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
 from alphaadj_drake.models.oracle import OracleRiskModel
 from alphaadj_drake.params import AlphaAdjParams
-from alphaadj_drake.scenarios.schema import BUILTIN_SCENARIOS, Obstacle, Scenario, load_scenario
+from alphaadj_drake.scenarios.schema import (
+    BUILTIN_SCENARIOS,
+    Linear,
+    Obstacle,
+    Scenario,
+    load_scenario,
+)
 
 
 def free_space(goal=(6.0, 1.0), max_steps=1800):
@@ -154,11 +160,18 @@ def test_method_parsing():
     assert parse_method("no_cap", p).fusion == "no_cap"
 
 
-def test_moving_obstacle_term_is_used():
-    # An obstacle driving into a parked robot: with the velocity term the CBF backs away.
-    scenario = Scenario(name="ram", start=[0.0, 0.0, 0.0], goal=[0.05, 0.0], goal_tolerance=0.01,
-                        obstacles=[Obstacle(center=[2.5, 0.0], radius=0.3)], max_steps=720)
-    from alphaadj_drake.scenarios.schema import Linear
-    scenario.obstacles[0].motion = Linear(velocity=[-0.2, 0.0])
-    r = run_rollout(RolloutConfig(scenario=scenario, randomize=False), risk_model=ConstantRisk(0.5))
-    assert np.min(r.trajectory["u_safe_x"]) < -0.05
+def test_moving_obstacle_term_makes_the_robot_give_way():
+    # An obstacle drives at a nearly parked robot: with the velocity term the CBF backs away early.
+    def run(use_velocity):
+        scenario = Scenario(name="ram", start=[0.0, 0.0, 0.0], goal=[-3.0, 0.0], goal_tolerance=0.1,
+                            obstacles=[Obstacle(center=[2.0, 0.0], radius=0.3,
+                                                motion=Linear(velocity=[-0.3, 0.0]))],
+                            max_steps=240)
+        p = AlphaAdjParams()
+        p.cbf.use_obstacle_velocity = use_velocity
+        p.nominal.gain = 0.01  # the nominal barely moves
+        return run_rollout(RolloutConfig(scenario=scenario, randomize=False, params=p),
+                           risk_model=ConstantRisk(0.5)).trajectory
+    with_term, without = run(True), run(False)
+    assert np.min(with_term["u_safe_x"]) < np.min(without["u_safe_x"]) - 0.1
+    assert np.min(with_term["clearance_m"]) > np.min(without["clearance_m"])

@@ -7,7 +7,7 @@ import math
 from typing import Optional
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
 
 from alphaadj_drake.models.base import RiskModel
 from alphaadj_drake.params import AlphaAdjParams
@@ -17,7 +17,7 @@ from alphaadj_drake.systems.alpha_fusion import AlphaFusion
 from alphaadj_drake.systems.async_risk_estimator import AsyncRiskEstimator
 from alphaadj_drake.systems.cbf_qp_controller import CbfQpController
 from alphaadj_drake.systems.differential_drive_robot import DifferentialDriveRobot
-from alphaadj_drake.systems.navigation_monitor import NavigationMonitor
+from alphaadj_drake.systems.navigation_monitor import SIGNALS, NavigationMonitor
 from alphaadj_drake.systems.nominal_controller import NominalController
 from alphaadj_drake.systems.obstacle_source import ObstacleSource
 from alphaadj_drake.systems.risk_to_alpha import RiskToAlpha
@@ -172,9 +172,12 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
         "clearance": geometry.GetOutputPort("clearance"),
         "qp_status": cbf.GetOutputPort("qp_status"), "obstacle_states": obs,
     }
-    for name, port in sources.items():
-        b.Connect(port, monitor.GetInputPort(name))
-        b.ExportOutput(port, name)
+    mux = b.AddNamedSystem("monitor_signals", Multiplexer(NavigationMonitor.signal_sizes(n)))
+    names = [name for name, _, _ in SIGNALS] + ["obstacle_states"]
+    for i, name in enumerate(names):
+        b.Connect(sources[name], mux.get_input_port(i))
+        b.ExportOutput(sources[name], name)
+    b.Connect(mux.get_output_port(), monitor.GetInputPort("signals"))
 
     scene = None
     if with_scene or (with_scene is None and (estimator.needs_image or meshcat is not None)):

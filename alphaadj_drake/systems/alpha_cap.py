@@ -48,11 +48,11 @@ class AlphaCap(LeafSystem):
         near = params.alpha_near_soft if mode == "soft" else params.alpha_near_hard
         self._kw = dict(alpha_near=near, alpha_far=params.alpha_far, m_safe=params.m_safe,
                         gamma_c=params.gamma_c, g_v=params.g_v, v_ref=params.v_ref)
-        self.DeclareVectorInputPort("margin", 1)
-        self.DeclareVectorInputPort("speed", 1)
+        self._margin = self.DeclareVectorInputPort("margin", 1)
+        self._speed = self.DeclareVectorInputPort("speed", 1)
         self.DeclareVectorOutputPort("alpha_cap", 1, self._calc_alpha_cap)
 
     def _calc_alpha_cap(self, context, output: BasicVector):
-        m = self.get_input_port(0).Eval(context)[0]
-        v = self.get_input_port(1).Eval(context)[0]
+        m = self._margin.Eval(context)[0]
+        v = self._speed.Eval(context)[0]
         output.SetAtIndex(0, alpha_cap(m, v, **self._kw))

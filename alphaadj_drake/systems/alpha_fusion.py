@@ -38,25 +38,25 @@ class AlphaFusion(LeafSystem):
             raise ValueError(f"fusion.t_stale must be a finite number > 0, got {t_stale!r}")
         self._t_stale = float(t_stale)
         self._method = method
-        self.DeclareVectorInputPort("alpha_vlm", 1)
-        self.DeclareVectorInputPort("alpha_cap_soft", 1)
-        self.DeclareVectorInputPort("alpha_cap_hard", 1)
-        self.DeclareVectorInputPort("t_vlm", 1)
+        self._alpha_vlm = self.DeclareVectorInputPort("alpha_vlm", 1)
+        self._cap_soft = self.DeclareVectorInputPort("alpha_cap_soft", 1)
+        self._cap_hard = self.DeclareVectorInputPort("alpha_cap_hard", 1)
+        self._t_vlm = self.DeclareVectorInputPort("t_vlm", 1)
         self.DeclareVectorOutputPort("alpha_final", 1, self._calc_alpha_final)
         self.DeclareVectorOutputPort("stale", 1, self._calc_stale)
 
     def _stale(self, context) -> bool:
-        t_ref = self.GetInputPort("t_vlm").Eval(context)[0]
+        t_ref = self._t_vlm.Eval(context)[0]
         return is_stale(context.get_time(), t_ref, self._t_stale)
 
     def _calc_stale(self, context, output: BasicVector):
         output.SetAtIndex(0, float(self._stale(context)))
 
     def _calc_alpha_final(self, context, output: BasicVector):
-        a_vlm = self.GetInputPort("alpha_vlm").Eval(context)[0]
+        a_vlm = self._alpha_vlm.Eval(context)[0]
         if self._method == "no_cap":
             output.SetAtIndex(0, a_vlm)
             return
-        soft = self.GetInputPort("alpha_cap_soft").Eval(context)[0]
-        hard = self.GetInputPort("alpha_cap_hard").Eval(context)[0]
+        soft = self._cap_soft.Eval(context)[0]
+        hard = self._cap_hard.Eval(context)[0]
         output.SetAtIndex(0, fuse(a_vlm, soft, hard, self._stale(context)))

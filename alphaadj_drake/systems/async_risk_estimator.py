@@ -7,8 +7,9 @@ answers (no estimate, errors, timeouts, drops) never refresh it; they are
 counted.
 
 Latency modes (``LatencyParams.mode``):
-- ``modeled``: an answer becomes visible at t_capture + L in simulated time, L
-  drawn from a lognormal seeded by (seed, request id). When it falls due the
+- ``modeled``: an answer arrives at t_capture + L in simulated time (the
+  controller uses it from the next control step), L drawn from a lognormal
+  seeded by (seed, request id). When it falls due the
   block waits (up to ``timeout_s`` of wall time) for the backend, so the run
   does not depend on the machine's speed: it is bit-identical for a seed.
   An L beyond ``timeout_s`` is a timeout. Fault injection (extra delay, drop,
@@ -49,15 +50,8 @@ from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 NEVER = -math.inf
 
 
-class _Immutable:
-    """Frozen state records: Drake clones abstract state every update; sharing is safe."""
-
-    def __deepcopy__(self, memo):
-        return self
-
-
 @dc.dataclass(frozen=True)
-class PendingRequest(_Immutable):
+class PendingRequest:
     request_id: int
     t_capture: float
     t_due: float            # modeled: when the answer becomes visible; wall: nan
@@ -68,7 +62,7 @@ class PendingRequest(_Immutable):
 
 
 @dc.dataclass(frozen=True)
-class EstimatorCounters(_Immutable):
+class EstimatorCounters:
     requests: int = 0
     valid: int = 0
     invalid: int = 0
@@ -78,11 +72,9 @@ class EstimatorCounters(_Immutable):
     outliers: int = 0
 
 
-@dc.dataclass(frozen=True)
-class EstimatorState(_Immutable):
-    pending: tuple = ()
-    next_id: int = 0
-    counters: EstimatorCounters = EstimatorCounters()
+_STATE = ("risk", "t_received", "t_captured", "next_id") + tuple(
+    f.name for f in dc.fields(EstimatorCounters))
+_I = {name: i for i, name in enumerate(_STATE)}
 
 
 def draw_modeled_latency(rng: np.random.Generator, mean_s: float, cv: float) -> float:
@@ -132,21 +124,25 @@ class AsyncRiskEstimator(LeafSystem):
         self.DeclareVectorInputPort("h_min", 1)
         self.DeclareVectorInputPort("command", 2)
 
-        # [risk, t_received, t_captured] of the held estimate.
-        self._held = self.DeclareDiscreteState(BasicVector([initial_risk, NEVER, NEVER]))
-        self._async = self.DeclareAbstractState(AbstractValue.Make(EstimatorState()))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(dt, 0.0, self._update)
-        held = {self.discrete_state_ticket(self._held)}
+        # [risk, t_received, t_captured] of the held estimate, the next request id, then
+        # the counters. A discrete (not unrestricted) update: the rest of the diagram
+        # is computed once per step.
+        x0 = np.zeros(len(_STATE))
+        x0[:3] = (initial_risk, NEVER, NEVER)
+        self._xd = self.DeclareDiscreteState(BasicVector(x0))
+        self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
+        held = {self.discrete_state_ticket(self._xd)}
         self.DeclareVectorOutputPort("risk", 1, self._calc_risk, held)
         self.DeclareVectorOutputPort("t_vlm", 1, self._calc_t_vlm, held)
         self.DeclareVectorOutputPort("t_received", 1, self._calc_t_received, held)
         self.DeclareVectorOutputPort("t_captured", 1, self._calc_t_captured, held)
 
-        # Outside the context, like an LCM receive buffer: the futures in flight,
-        # and a log for the metrics. One estimator serves one simulation.
+        # Outside the context, like an LCM receive buffer: the requests and futures in
+        # flight, and a log for the metrics. One estimator serves one simulation.
         self._executor = cf.ThreadPoolExecutor(max_workers=latency.max_in_flight,
                                                thread_name_prefix="risk-backend")
         self._futures: dict[int, cf.Future] = {}
+        self._pending: dict[int, PendingRequest] = {}
         self._abandoned: list[cf.Future] = []
         self._lock = threading.Lock()
         self.latencies_ms: list[float] = []
@@ -155,61 +151,57 @@ class AsyncRiskEstimator(LeafSystem):
 
     # ------------------------------------------------------------ outputs
     def _calc_risk(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._held).get_value()[0])
+        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[0])
 
     def _calc_t_vlm(self, context, output: BasicVector):
-        held = context.get_discrete_state(self._held).get_value()
+        held = context.get_discrete_state(self._xd).get_value()
         output.SetAtIndex(0, held[2] if self._clock == "capture" else held[1])
 
     def _calc_t_received(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._held).get_value()[1])
+        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[1])
 
     def _calc_t_captured(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._held).get_value()[2])
+        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[2])
 
     # ------------------------------------------------------------ update
     def counters(self, context) -> EstimatorCounters:
-        return context.get_abstract_state(int(self._async)).get_value().counters
+        x = context.get_discrete_state(self._xd).get_value()
+        return EstimatorCounters(*(int(v) for v in x[_STATE.index("requests"):]))
 
-    def _update(self, context, state):
+    def _update(self, context, discrete_state):
         t = context.get_time()
         step = int(round(t / self._dt))
-        st: EstimatorState = context.get_abstract_state(int(self._async)).get_value()
-        held = np.array(context.get_discrete_state(self._held).get_value())
-        counters = dict(st.counters.__dict__)
-        keep = []
-        for req in st.pending:
+        x = np.array(context.get_discrete_state(self._xd).get_value())
+        for request_id in list(self._pending):
+            req = self._pending[request_id]
             result = self._collect(req, t)
             if result is None:
-                keep.append(req)
                 continue
-            if result.valid and req.t_capture > held[2]:
-                held[:] = (result.risk, t, req.t_capture)
-                counters["valid"] += 1
-            elif result.valid:
-                counters["valid"] += 1  # valid, but older than the held one
+            del self._pending[request_id]
+            if result.valid:
+                x[_I["valid"]] += 1
+                if req.t_capture > x[2]:  # never replace a newer frame's estimate
+                    x[:3] = (result.risk, t, req.t_capture)
+                if req.outlier_risk is not None:
+                    x[_I["outliers"]] += 1
             else:
-                counters["invalid"] += 1
+                x[_I["invalid"]] += 1
                 if result.error == "timeout":
-                    counters["timeouts"] += 1
+                    x[_I["timeouts"]] += 1
                 elif result.error == "dropped":
-                    counters["dropped"] += 1
+                    x[_I["dropped"]] += 1
                 self.errors[str(result.error)] += 1
-            if result.valid and req.outlier_risk is not None:
-                counters["outliers"] += 1
-            if req.request_id in self.frames:
-                self.frames[req.request_id][2] = result.risk
-        next_id = st.next_id
+            if request_id in self.frames:
+                self.frames[request_id][2] = result.risk
         if step % self._query.every_n_steps == 0:
-            if len(keep) + self._running_abandoned() < self._lat.max_in_flight:
-                keep.append(self._submit(context, next_id, t))
-                next_id += 1
-                counters["requests"] += 1
+            if len(self._pending) + self._running_abandoned() < self._lat.max_in_flight:
+                request_id = int(x[_I["next_id"]])
+                self._pending[request_id] = self._submit(context, request_id, t)
+                x[_I["next_id"]] += 1
+                x[_I["requests"]] += 1
             else:
-                counters["skipped_busy"] += 1
-        state.get_mutable_discrete_state().set_value(int(self._held), held)
-        state.get_mutable_abstract_state(int(self._async)).set_value(
-            EstimatorState(tuple(keep), next_id, EstimatorCounters(**counters)))
+                x[_I["skipped_busy"]] += 1
+        discrete_state.set_value(int(self._xd), x)
 
     def _running_abandoned(self) -> int:
         if self._lat.mode == "modeled":

@@ -122,10 +122,10 @@ class CbfQpController(LeafSystem):
         self._lookahead = float(lookahead)
         self._use_obstacle_velocity = use_obstacle_velocity
         self._qp = CbfQp(len(radii), v_max)
-        self.DeclareVectorInputPort("robot_state", 3)
-        self.DeclareVectorInputPort("obstacle_states", 4 * len(radii))
-        self.DeclareVectorInputPort("u_nom", 2)
-        self.DeclareVectorInputPort("alpha_final", 1)
+        self._state = self.DeclareVectorInputPort("robot_state", 3)
+        self._obstacles = self.DeclareVectorInputPort("obstacle_states", 4 * len(radii))
+        self._u_nom = self.DeclareVectorInputPort("u_nom", 2)
+        self._alpha = self.DeclareVectorInputPort("alpha_final", 1)
         self._solution = self.DeclareCacheEntry(
             "cbf_qp_solution",
             ValueProducer(allocate=lambda: AbstractValue.Make(BasicVector(3)),
@@ -136,12 +136,12 @@ class CbfQpController(LeafSystem):
         self.DeclareVectorOutputPort("qp_status", 1, self._calc_qp_status, tickets)
 
     def _calc_solution(self, context, value):
-        x = self.get_input_port(0).Eval(context)
-        centers, velocities = unpack_obstacle_states(self.get_input_port(1).Eval(context))
+        x = self._state.Eval(context)
+        centers, velocities = unpack_obstacle_states(self._obstacles.Eval(context))
         if not self._use_obstacle_velocity:
             velocities = np.zeros_like(velocities)
-        u_nom = self.get_input_port(2).Eval(context)
-        alpha = float(self.get_input_port(3).Eval(context)[0])
+        u_nom = self._u_nom.Eval(context)
+        alpha = float(self._alpha.Eval(context)[0])
         p = np.asarray(x[:2], float)
         if self._lookahead > 0.0:
             p = p + self._lookahead * np.array([math.cos(x[2]), math.sin(x[2])])

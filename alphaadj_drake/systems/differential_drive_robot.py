@@ -62,7 +62,7 @@ class DifferentialDriveRobot(LeafSystem):
         params.validate()
         self._p = params
         self._dt = dt
-        self.DeclareVectorInputPort("command", 2)
+        self._command = self.DeclareVectorInputPort("command", 2)
         x0 = np.array([start_pose[0], start_pose[1], start_pose[2], 0.0, 0.0], dtype=float)
         self._xd = self.DeclareDiscreteState(BasicVector(x0))
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
@@ -76,7 +76,7 @@ class DifferentialDriveRobot(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._xd).get_value()
-        u = self.get_input_port(0).Eval(context)
+        u = self._command.Eval(context)
         discrete_state.set_value(self._xd, step_differential_drive(x, u, self._p, self._dt))
 
     def _calc_state(self, context, output: BasicVector):

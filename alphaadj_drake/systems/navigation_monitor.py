@@ -46,15 +46,20 @@ class NavigationMonitor(LeafSystem):
         self._max_steps = int(max_steps)
         self._dt = dt
         self.columns = ["t"]
-        self._ports = []
-        for name, size, cols in SIGNALS:
-            self._ports.append(self.DeclareVectorInputPort(name, size))
+        for _, _, cols in SIGNALS:
             self.columns.extend(cols)
-        self._obstacle_port = self.DeclareVectorInputPort("obstacle_states", 4 * num_obstacles)
-        self.columns.extend(f"ob{j}_{k}" for j in range(num_obstacles) for k in ("x", "y"))
+        self.columns.extend(f"ob{j}_{k}" for j in range(num_obstacles)
+                            for k in ("x", "y", "vx", "vy"))
+        # One vector, in SIGNALS order then obstacle_states: see signal_sizes().
+        self._signals = self.DeclareVectorInputPort("signals", len(self.columns) - 1)
         self._col = {c: i for i, c in enumerate(self.columns)}
         self.DeclarePeriodicPublishEvent(dt, 0.0, self._record)
         self.reset()
+
+    @staticmethod
+    def signal_sizes(num_obstacles: int) -> list:
+        """Sizes of the named signals, in order, for a Multiplexer feeding ``signals``."""
+        return [size for _, size, _ in SIGNALS] + [4 * num_obstacles]
 
     def reset(self) -> None:
         self._rows = np.full((self._max_steps + 1, len(self.columns)), np.nan)
@@ -67,13 +72,7 @@ class NavigationMonitor(LeafSystem):
             return EventStatus.DidNothing()
         row = self._rows[self._n]
         row[0] = context.get_time()
-        i = 1
-        for port in self._ports:
-            v = port.Eval(context)
-            row[i:i + len(v)] = v
-            i += len(v)
-        obs = self._obstacle_port.Eval(context).reshape(-1, 4)[:, :2].reshape(-1)
-        row[i:i + len(obs)] = obs
+        row[1:] = self._signals.Eval(context)
         step = self._n
         self._n += 1
         if row[self._col["clearance_m"]] < 0.0:

@@ -25,10 +25,10 @@ class RiskToAlpha(LeafSystem):
         super().__init__()
         params.validate()
         self._p = params
-        self.DeclareVectorInputPort("risk", 1)
+        self._risk = self.DeclareVectorInputPort("risk", 1)
         self.DeclareVectorOutputPort("alpha_vlm", 1, self._calc_alpha_vlm)
 
     def _calc_alpha_vlm(self, context, output: BasicVector):
-        r = self.get_input_port(0).Eval(context)[0]
+        r = self._risk.Eval(context)[0]
         p = self._p
         output.SetAtIndex(0, risk_to_alpha(r, p.alpha_min, p.alpha_max, p.gamma))

@@ -34,17 +34,17 @@ class SafetyGeometry(LeafSystem):
         self._radii_body = np.asarray(obstacle_radii, float) + robot_radius
         self._radii_sum = self._radii_body + padding
         n = len(self._radii_sum)
-        self.DeclareVectorInputPort("robot_state", 3)
-        self.DeclareVectorInputPort("velocity", 2)
-        self.DeclareVectorInputPort("obstacle_states", 4 * n)
+        self._state = self.DeclareVectorInputPort("robot_state", 3)
+        self._velocity = self.DeclareVectorInputPort("velocity", 2)
+        self._obstacles = self.DeclareVectorInputPort("obstacle_states", 4 * n)
         self.DeclareVectorOutputPort("margin", 1, self._calc_margin)
         self.DeclareVectorOutputPort("h_min", 1, self._calc_h_min)
         self.DeclareVectorOutputPort("clearance", 1, self._calc_clearance)
         self.DeclareVectorOutputPort("speed", 1, self._calc_speed)
 
     def _inputs(self, context):
-        p = self.get_input_port(0).Eval(context)
-        centers, _ = unpack_obstacle_states(self.get_input_port(2).Eval(context))
+        p = self._state.Eval(context)
+        centers, _ = unpack_obstacle_states(self._obstacles.Eval(context))
         return p, centers
 
     def _calc_margin(self, context, output: BasicVector):
@@ -60,4 +60,4 @@ class SafetyGeometry(LeafSystem):
         output.SetAtIndex(0, float(np.min(clearances(p, c, self._radii_body))) if len(c) else np.inf)
 
     def _calc_speed(self, context, output: BasicVector):
-        output.SetAtIndex(0, self.get_input_port(1).Eval(context)[0])
+        output.SetAtIndex(0, self._velocity.Eval(context)[0])

@@ -38,11 +38,11 @@ class UnicycleCommand(LeafSystem):
         super().__init__()
         params.validate()
         self._p = params
-        self.DeclareVectorInputPort("robot_state", 3)
-        self.DeclareVectorInputPort("u_safe", 2)
+        self._state = self.DeclareVectorInputPort("robot_state", 3)
+        self._u_safe = self.DeclareVectorInputPort("u_safe", 2)
         self.DeclareVectorOutputPort("command", 2, self._calc_command)
 
     def _calc_command(self, context, output: BasicVector):
-        psi = self.get_input_port(0).Eval(context)[2]
-        u = self.get_input_port(1).Eval(context)
+        psi = self._state.Eval(context)[2]
+        u = self._u_safe.Eval(context)
         output.SetFromVector(velocity_to_unicycle(u, psi, self._p))
