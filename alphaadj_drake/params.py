@@ -59,7 +59,7 @@ class RobotParams:
 class CbfParams:
     """The CBF-QP of eq. (QP)."""
 
-    padding: float = 0.10           # delta, m
+    padding: float = 0.15           # delta, m
     v_max: float = 0.5              # ||u|| <= v_max, m/s
     use_obstacle_velocity: bool = True  # the -dh/dc . c_dot term for moving obstacles
 

@@ -24,7 +24,7 @@ def exact_cbf_qp(u_nom, A, b, v_max, tol=1e-9):
     n_nom = np.linalg.norm(u_nom)
     if n_nom > 0:
         cands.append(u_nom * (v_max / n_nom))
-    lines = [(a, bj) for a, bj in zip(A, b) if a @ a > 1e-18]
+    lines = [(a, bj) for a, bj in zip(A, b, strict=True) if a @ a > 1e-18]
     for a, bj in lines:
         cands.append(u_nom + (bj - a @ u_nom) / (a @ a) * a)
         # line-circle intersections

@@ -73,7 +73,7 @@ class RiskModel(abc.ABC):
     def describe(self) -> dict:
         return {"name": self.name, "needs_image": self.needs_image}
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027  (optional hook, not abstract)
         """Release resources (threads, sessions, GPU memory)."""
 
 

@@ -1,0 +1,112 @@
+"""Control-loop figures: the CBF-QP step, the whole control step, closed-loop sim speed.
+
+    python3 benchmarks/bench_control.py [--quick]
+
+Prints one table row per figure with its goal. Medians, since shared machines are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def qp_step(samples: int, n: int = 4):
+    from qp_reference import exact_cbf_qp
+
+    from alphaadj_drake.systems.cbf_qp_controller import CbfQp, cbf_constraints, solve_cbf_qp
+    rng = np.random.default_rng(0)
+    qp = CbfQp(n, 0.5)
+    states = []
+    for _ in range(samples):
+        p = rng.uniform(-1, 1, 2)
+        c = p + rng.uniform(1.2, 4.0, (n, 2)) * rng.choice([-1, 1], (n, 2))
+        states.append((p, rng.uniform(-0.5, 0.5, 2), c, rng.uniform(-0.2, 0.2, (n, 2)),
+                       np.full(n, 0.8), rng.uniform(0.2, 5.0)))
+    t_qp, t_exact = [], []
+    for p, u_nom, c, v, r, a in states:
+        t0 = time.perf_counter()
+        solve_cbf_qp(qp, p, u_nom, c, v, r, a)
+        t1 = time.perf_counter()
+        A, b = cbf_constraints(p, c, v, r, a)
+        exact_cbf_qp(u_nom, A, b, 0.5)
+        t2 = time.perf_counter()
+        t_qp.append(t1 - t0)
+        t_exact.append(t2 - t1)
+    return np.array(t_qp) * 1e6, np.array(t_exact) * 1e6
+
+
+def control_step(samples: int):
+    """cap + fusion + QP + unicycle (and the geometry they read), through the diagram's ports."""
+    from alphaadj_drake.diagrams.navigation import build_navigation_diagram
+    from alphaadj_drake.models.oracle import OracleRiskModel
+    from alphaadj_drake.scenarios.schema import load_scenario
+    h = build_navigation_diagram(load_scenario("cluttered"), "alphaadj", OracleRiskModel())
+    ctx = h.diagram.CreateDefaultContext()
+    robot_ctx = h.robot.GetMyMutableContextFromRoot(ctx)
+    port = h.output("command")
+    rng = np.random.default_rng(1)
+    times = []
+    for _ in range(samples):
+        h.robot.set_pose(robot_ctx, [rng.uniform(0, 9), rng.uniform(-1, 1), rng.uniform(-1, 1)],
+                         [rng.uniform(0, 0.5), 0.0])
+        t0 = time.perf_counter()
+        port.Eval(ctx)
+        times.append(time.perf_counter() - t0)
+    h.estimator.close()
+    return np.array(times) * 1e6
+
+
+def closed_loop(risk: str, env: str, repeats: int):
+    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+    from alphaadj_drake.scenarios.schema import load_scenario
+    scenario = load_scenario("cluttered")
+    scenario.goal = [60.0, 0.0]  # never reached: every run is the full 1800 steps (30 s)
+    factors = []
+    for seed in range(repeats):
+        r = run_rollout(RolloutConfig(scenario=scenario, env=env, risk=risk, seed=seed))
+        factors.append(r.metrics["realtime_factor"])
+    return np.array(factors)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="fewer samples")
+    ap.add_argument("--skip-camera", action="store_true", help="skip the embedded-camera run")
+    args = ap.parse_args(argv)
+    samples = 500 if args.quick else 5000
+    rows = []
+    qp, exact = qp_step(samples)
+    rows.append(("CBF-QP step, 4 obstacles, median / p99",
+                 f"{np.median(qp):.1f} / {np.percentile(qp, 99):.1f} us", "<= 60 / 150 us",
+                 f"{np.median(qp) / np.median(exact):.1f}x the exact 2-D solver "
+                 f"({np.median(exact):.1f} us)"))
+    step = control_step(samples // 5)
+    rows.append(("whole control step, median", f"{np.median(step):.1f} us", "<= 150 us",
+                 f"p99 {np.percentile(step, 99):.1f} us"))
+    rt = closed_loop("oracle", "toy", 2 if args.quick else 5)
+    rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x", ""))
+    if not args.skip_camera:
+        try:
+            rt = closed_loop("embedded", "warehouse", 1 if args.quick else 3)
+            rows.append(("closed-loop sim, frame/30 steps, embedded, modeled",
+                         f"{np.median(rt):.1f}x real time", ">= 30x", "warehouse scene"))
+        except Exception as e:  # the embedded model is optional for this script
+            rows.append(("closed-loop sim, frame/30 steps, embedded", "n/a", ">= 30x", str(e)))
+    print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}; 1 process")
+    print("| figure | measured | goal | reference |")
+    print("| --- | --- | --- | --- |")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
