@@ -1,0 +1,113 @@
+"""The egocentric camera: mounting, intrinsics, and that it looks where the robot heads."""
+
+import math
+
+import numpy as np
+import pytest
+
+from alphaadj_drake.diagrams.scene import FrameRenderer
+from alphaadj_drake.params import CameraParams
+from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario
+from alphaadj_drake.systems.egocentric_camera import camera_pose_in_robot
+
+OBSTACLE_RGB = (0.9, 0.1, 0.1)
+
+
+def one_obstacle(x, y, *, radius=0.4, motion=None) -> Scenario:
+    ob = Obstacle(name="target", center=[x, y], radius=radius, height=0.6,
+                  color=list(OBSTACLE_RGB))
+    if motion is not None:
+        ob.motion = motion
+    return Scenario(name="one", obstacles=[ob])
+
+
+def obstacle_mask(image, empty, threshold=40):
+    """Pixels that differ from the empty scene: where the obstacle is."""
+    return np.abs(image.astype(int) - empty.astype(int)).sum(axis=2) > threshold
+
+
+def column_centroid(mask) -> float:
+    cols = np.nonzero(mask)[1]
+    assert cols.size > 0, "the obstacle is not in the image"
+    return float(cols.mean())
+
+
+@pytest.fixture(scope="module")
+def empty_toy():
+    return FrameRenderer(Scenario(name="empty"), "toy")
+
+
+@pytest.fixture(scope="module")
+def target_toy():
+    return FrameRenderer(one_obstacle(3.0, 0.0), "toy")
+
+
+def test_camera_pose_points_forward_and_pitches_down():
+    params = CameraParams(mount_height=0.5, mount_forward=0.2, pitch_down_deg=10.0)
+    X_PB = camera_pose_in_robot(params)
+    R = X_PB.rotation().matrix()
+    p = math.radians(10.0)
+    np.testing.assert_allclose(R[:, 2], [math.cos(p), 0.0, -math.sin(p)], atol=1e-12)  # optical
+    np.testing.assert_allclose(R[:, 0], [0.0, -1.0, 0.0], atol=1e-12)  # image right = robot -y
+    assert R[2, 1] < 0.0  # image down points down
+    np.testing.assert_allclose(X_PB.translation(), [0.2, 0.0, 0.5])
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 8.0, 15.0])
+def test_horizon_row_matches_pitch_and_field_of_view(pitch_deg):
+    params = CameraParams(width=160, height=120, fov_y_deg=60.0, pitch_down_deg=pitch_deg)
+    image = FrameRenderer(Scenario(name="empty"), "toy", params).render([0.0, 0.0, 0.0])
+    column = image[:, 80].astype(int)
+    sky = column[0]
+    ground_rows = np.nonzero(np.abs(column - sky).sum(axis=1) > 30)[0]
+    horizon = ground_rows[0]
+    focal = 0.5 * params.height / math.tan(math.radians(params.fov_y_deg) / 2)
+    # The ground plane ends 50 m ahead, a hair below the true horizon.
+    dip = math.atan2(params.mount_height, 50.0)
+    expected = 0.5 * params.height - focal * math.tan(math.radians(pitch_deg) - dip)
+    assert abs(horizon - expected) <= 3.0
+
+
+def test_resolution_follows_params():
+    params = CameraParams(width=64, height=48)
+    image = FrameRenderer(Scenario(name="empty"), "toy", params).render([0.0, 0.0, 0.0])
+    assert image.shape == (48, 64, 3) and image.dtype == np.uint8
+
+
+def test_turning_moves_the_obstacle_across_the_image(target_toy, empty_toy):
+    width = target_toy.camera_params.width
+    centroids = {}
+    for psi in (-0.3, 0.0, 0.3):
+        pose = [0.0, 0.0, psi]
+        centroids[psi] = column_centroid(
+            obstacle_mask(target_toy.render(pose), empty_toy.render(pose)))
+    assert abs(centroids[0.0] - width / 2) < 0.05 * width
+    # Turning left (psi > 0) puts the obstacle on the right of the image, and vice versa.
+    assert centroids[0.3] > width / 2 + 0.2 * width
+    assert centroids[-0.3] < width / 2 - 0.2 * width
+
+
+def test_obstacle_on_the_left_appears_on_the_left(empty_toy):
+    renderer = FrameRenderer(one_obstacle(3.0, 0.8), "toy")
+    pose = [0.0, 0.0, 0.0]
+    centroid = column_centroid(obstacle_mask(renderer.render(pose), empty_toy.render(pose)))
+    assert centroid < renderer.camera_params.width / 2 - 20
+
+
+def test_moving_obstacle_follows_time(empty_toy):
+    # Crosses from the robot's right (y = -1) to its left (y = +1) in 2 s.
+    renderer = FrameRenderer(one_obstacle(3.0, -1.0, motion=Linear(velocity=[0.0, 1.0])), "toy")
+    pose = [0.0, 0.0, 0.0]
+    empty = empty_toy.render(pose)
+    at_0 = column_centroid(obstacle_mask(renderer.render(pose, t=0.0), empty))
+    at_1 = column_centroid(obstacle_mask(renderer.render(pose, t=1.0), empty))
+    at_2 = column_centroid(obstacle_mask(renderer.render(pose, t=2.0), empty))
+    assert at_0 > at_1 + 30 > at_2 + 60
+    assert abs(at_1 - renderer.camera_params.width / 2) < 10
+
+
+def test_renderer_rejects_bad_pose(target_toy):
+    with pytest.raises(ValueError, match="pose"):
+        target_toy.render([0.0, 0.0])
+    with pytest.raises(ValueError, match="pose"):
+        target_toy.render([0.0, float("nan"), 0.0])
