@@ -1,0 +1,584 @@
+"""The risk service: an aiohttp application around any :class:`RiskModel`.
+
+Endpoints
+- ``POST /risk``: a PNG body (``Content-Type: image/png``) with the context in the header
+  ``X-Risk-Context`` or the query parameter ``context``; or ``multipart/form-data`` with the
+  fields ``image`` (PNG) and ``context``. Optional ``h_min``/``speed`` (headers
+  ``X-Risk-H-Min``/``X-Risk-Speed``, query or form fields; else read from the context's
+  ``h_min=... v=...``) fill the query for backends that use them (embedded). Answers
+  ``{"risk": float|null, "valid": bool, "raw": str, "error": str|null, "latency_ms": {...}}``.
+- ``GET /health``: the model's description (name, mode, device, quantisation) and counters.
+- ``POST /v1/chat/completions`` (+ ``GET /v1/models``): the OpenAI chat shape; the image is
+  a base64 ``data:image/png`` URL, the user text is the controller context (a leading copy of
+  the base instruction is dropped, since the server prepends its own).
+
+Inference runs in a single-worker executor: requests queue and are never dropped. Every bad
+request gets a JSON error ``{"error": {"message", "type", "code", "param"}}`` (the OpenAI
+shape) with its 4xx status; a model exception gives a 500 JSON error and the server stays up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import binascii
+import concurrent.futures
+import dataclasses as dc
+import io
+import json
+import logging
+import math
+import re
+import signal
+import sys
+import threading
+import time
+import uuid
+import warnings
+from typing import Optional
+
+import numpy as np
+from aiohttp import web
+
+from alphaadj_drake.models.base import RiskModel, RiskQuery, RiskResult
+from alphaadj_drake.models.prompt import BASE_INSTRUCTION
+
+log = logging.getLogger(__name__)
+
+MIB = 1024 * 1024
+DEFAULT_MAX_BODY_BYTES = 8 * MIB
+DEFAULT_MAX_IMAGE_PIXELS = 4096 * 4096
+DEFAULT_MAX_CONTEXT_CHARS = 8192
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+CONTEXT_HEADER = "X-Risk-Context"
+NUMBER_FIELDS = {"h_min": "X-Risk-H-Min", "speed": "X-Risk-Speed"}  # field -> header
+_CONTEXT_NUMBERS = {"h_min": re.compile(r"h_min\s*=\s*([-+]?[\d.]+(?:[eE][-+]?\d+)?)"),
+                    "speed": re.compile(r"\bv\s*=\s*([-+]?[\d.]+(?:[eE][-+]?\d+)?)")}
+RAW_IMAGE_TYPES = ("image/png", "application/octet-stream")
+
+_STATUS_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed",
+                 413: "too_large", 415: "unsupported_media_type"}
+
+
+class RequestError(Exception):
+    """A bad request: HTTP status, a machine-readable code, a message and the field."""
+
+    def __init__(self, status: int, code: str, message: str, param: Optional[str] = None):
+        super().__init__(message)
+        self.status, self.code, self.message, self.param = status, code, message, param
+
+
+def json_error(status: int, code: str, message: str, param: Optional[str] = None,
+               **extra) -> web.Response:
+    kind = "invalid_request_error" if status < 500 else "server_error"
+    body = {"error": {"message": message, "type": kind, "code": code, "param": param, **extra}}
+    return web.json_response(body, status=status)
+
+
+def decode_png(data: bytes, *, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS,
+               param: str = "image") -> np.ndarray:
+    """PNG bytes -> (H, W, 3) uint8 RGB; RequestError for anything else or anything huge."""
+    from PIL import Image
+
+    if not data:
+        raise RequestError(400, "missing_field", f"'{param}' is empty: send PNG bytes", param)
+    if not data.startswith(PNG_SIGNATURE):
+        raise RequestError(415, "not_png", f"'{param}' is not a PNG (bad signature)", param)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            img = Image.open(io.BytesIO(data), formats=["PNG"])
+            width, height = img.size
+            if width * height > max_pixels:
+                raise RequestError(
+                    413, "image_too_large",
+                    f"'{param}' is {width}x{height} px, over the limit of {max_pixels} px", param)
+            img.load()
+            return np.array(img.convert("RGB"), dtype=np.uint8)  # writable, owned
+    except RequestError:
+        raise
+    except Image.DecompressionBombError as e:
+        raise RequestError(413, "image_too_large", f"'{param}': {e}", param) from e
+    except Exception as e:
+        raise RequestError(400, "bad_image", f"'{param}' does not decode as PNG: {e}", param) from e
+
+
+def _check_context(context, max_chars: int, param: str = "context") -> str:
+    if context is None:
+        raise RequestError(400, "missing_field",
+                           f"'{param}' is missing: send it in the {CONTEXT_HEADER} header, the "
+                           "'context' query parameter or a multipart field", param)
+    if not isinstance(context, str):
+        raise RequestError(400, "bad_field", f"'{param}' must be text", param)
+    if len(context) > max_chars:
+        raise RequestError(400, "context_too_long",
+                           f"'{param}' has {len(context)} characters, over {max_chars}", param)
+    return context
+
+
+def _query_numbers(given: dict, context: str) -> dict:
+    """h_min and speed for the query: as sent, else read from the controller context (the
+    embedded backend needs them; the VLM reads the context), else NaN."""
+    out = {}
+    for field, pattern in _CONTEXT_NUMBERS.items():
+        text = given.get(field)
+        if text is None:
+            found = pattern.search(context)
+            text = found.group(1) if found else "nan"
+            param = "context"
+        else:
+            param = field
+        try:
+            out[field] = float(text)
+        except (TypeError, ValueError):
+            if param == "context":
+                out[field] = math.nan
+            else:
+                raise RequestError(400, "bad_field", f"'{field}' must be a number, got "
+                                   f"{str(text)[:40]!r}", field) from None
+    return out
+
+
+@dc.dataclass
+class ServiceState:
+    model: RiskModel
+    executor: concurrent.futures.ThreadPoolExecutor
+    max_body_bytes: int
+    max_image_pixels: int
+    max_context_chars: int
+    model_name: str
+    served: int = 0
+    failed: int = 0
+    pending: int = 0
+
+
+STATE = web.AppKey("risk_service_state", ServiceState)
+
+
+def _ms(a: float, b: float) -> float:
+    return round((b - a) * 1e3, 3)
+
+
+async def _estimate(state: ServiceState, image: np.ndarray, context: str,
+                    numbers: dict) -> RiskResult:
+    """Run the model in the single-worker executor; exceptions become 500 RequestErrors."""
+    query = RiskQuery(image=image, h_min=numbers["h_min"], speed=numbers["speed"],
+                      t_capture=0.0, context=context)
+    t_submit = time.perf_counter()
+
+    def call():
+        t_start = time.perf_counter()
+        return t_start, state.model.estimate(query)
+
+    state.pending += 1
+    try:
+        t_start, result = await asyncio.get_running_loop().run_in_executor(state.executor, call)
+    except Exception as e:
+        state.failed += 1
+        log.exception("risk model raised")
+        raise RequestError(500, "model_error", f"the model raised {type(e).__name__}: {e}") from e
+    finally:
+        state.pending -= 1
+    if not isinstance(result, RiskResult):
+        state.failed += 1
+        raise RequestError(500, "model_error", f"the model returned {type(result).__name__}")
+    if not result.valid and (result.error or "").startswith("exception"):
+        state.failed += 1
+        raise RequestError(500, "model_error", f"the model failed: {result.error}")
+    state.served += 1
+    latency = {k: v for k, v in result.latency_ms.items() if k != "total"}  # total: ours
+    latency["queue"] = _ms(t_submit, t_start)
+    return dc.replace(result, latency_ms=latency)
+
+
+async def _decode(image_bytes: bytes, state: ServiceState, param: str = "image") -> np.ndarray:
+    # Off the event loop: a large PNG takes a while to inflate.
+    return await asyncio.get_running_loop().run_in_executor(
+        None, lambda: decode_png(image_bytes, max_pixels=state.max_image_pixels, param=param))
+
+
+def _check_length(request: web.Request, state: ServiceState) -> None:
+    if request.content_length is not None and request.content_length > state.max_body_bytes:
+        raise RequestError(413, "body_too_large",
+                           f"body is {request.content_length} bytes, over the limit of "
+                           f"{state.max_body_bytes} bytes")
+
+
+def _form_text(value):
+    if isinstance(value, web.FileField):
+        return value.file.read().decode("utf-8", "replace")
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).decode("utf-8", "replace")
+    return value
+
+
+async def _read_risk_request(request: web.Request):
+    """(png bytes, context, {h_min, speed} as sent) from a raw PNG body or a multipart form."""
+    ctype = request.content_type
+    if ctype == "multipart/form-data":
+        form = await request.post()
+        image = form.get("image")
+        if image is None:
+            raise RequestError(400, "missing_field", "multipart field 'image' is missing", "image")
+        if isinstance(image, str):
+            raise RequestError(415, "not_png", "multipart 'image' must be a file part holding "
+                               "PNG bytes, not text", "image")
+        data = image.file.read() if isinstance(image, web.FileField) else bytes(image)
+        numbers = {f: _form_text(form[f]) for f in NUMBER_FIELDS if f in form}
+        return data, _form_text(form.get("context")), numbers
+    if ctype in RAW_IMAGE_TYPES:
+        data = await request.read()
+        context = request.headers.get(CONTEXT_HEADER, request.query.get("context"))
+        numbers = {}
+        for field, header in NUMBER_FIELDS.items():
+            value = request.headers.get(header, request.query.get(field))
+            if value is not None:
+                numbers[field] = value
+        return data, context, numbers
+    raise RequestError(415, "unsupported_media_type",
+                       f"Content-Type {ctype!r} is not accepted: send image/png with the "
+                       f"{CONTEXT_HEADER} header, or multipart/form-data with 'image' and "
+                       "'context'", "Content-Type")
+
+
+async def handle_risk(request: web.Request) -> web.Response:
+    t0 = time.perf_counter()
+    state = request.app[STATE]
+    _check_length(request, state)
+    data, context, given = await _read_risk_request(request)
+    context = _check_context(context, state.max_context_chars)
+    numbers = _query_numbers(given, context)
+    t1 = time.perf_counter()
+    image = await _decode(data, state)
+    t2 = time.perf_counter()
+    result = await _estimate(state, image, context, numbers)
+    latency = {**result.latency_ms, "read": _ms(t0, t1), "decode": _ms(t1, t2),
+               "server_total": _ms(t0, time.perf_counter())}
+    return web.json_response({"risk": result.risk, "valid": result.valid, "raw": result.raw,
+                              "error": result.error, "latency_ms": latency})
+
+
+async def handle_health(request: web.Request) -> web.Response:
+    state = request.app[STATE]
+    try:
+        info = dict(state.model.describe())
+    except Exception as e:
+        info = {"name": state.model_name, "describe_error": f"{type(e).__name__}: {e}"}
+    body = {"status": "ok", "model": state.model_name, "mode": info.get("mode"),
+            "device": info.get("device"), "quant": info.get("quant"), "details": info,
+            "served": state.served, "failed": state.failed, "pending": state.pending}
+    return web.json_response(body)
+
+
+async def handle_models(request: web.Request) -> web.Response:
+    state = request.app[STATE]
+    return web.json_response({"object": "list", "data": [
+        {"id": state.model_name, "object": "model", "created": 0, "owned_by": "alphaadj"}]})
+
+
+def _chat_inputs(body) -> tuple[bytes, str]:
+    """(png bytes, context) from an OpenAI chat-completions request body."""
+    if not isinstance(body, dict):
+        raise RequestError(400, "bad_request", "the body must be a JSON object")
+    if body.get("stream"):
+        raise RequestError(400, "unsupported", "stream=true is not supported", "stream")
+    messages = body.get("messages")
+    if not isinstance(messages, list) or not messages:
+        raise RequestError(400, "missing_field", "'messages' must be a non-empty list", "messages")
+    users = [m for m in messages if isinstance(m, dict) and m.get("role") == "user"]
+    if not users:
+        raise RequestError(400, "missing_field", "no message with role 'user'", "messages")
+    content = users[-1].get("content")
+    parts = [{"type": "text", "text": content}] if isinstance(content, str) else content
+    if not isinstance(parts, list):
+        raise RequestError(400, "bad_field", "message content must be text or a list of parts",
+                           "messages.content")
+    texts, urls = [], []
+    for part in parts:
+        if not isinstance(part, dict):
+            raise RequestError(400, "bad_field", "content parts must be objects", "messages.content")
+        if part.get("type") == "text":
+            texts.append(str(part.get("text", "")))
+        elif part.get("type") == "image_url":
+            ref = part.get("image_url")
+            urls.append(ref.get("url") if isinstance(ref, dict) else ref)
+    if not urls:
+        raise RequestError(400, "missing_field",
+                           "no image: add a content part {'type': 'image_url', 'image_url': "
+                           "{'url': 'data:image/png;base64,...'}}", "image_url")
+    url = urls[-1]
+    if not isinstance(url, str) or not url.startswith("data:"):
+        raise RequestError(400, "bad_field", "image_url must be a base64 data URL "
+                           "(remote URLs are not fetched)", "image_url")
+    header, _, payload = url.partition(",")
+    if not header.endswith(";base64"):
+        raise RequestError(400, "bad_field", "image_url must be base64-encoded", "image_url")
+    try:
+        data = base64.b64decode(payload, validate=True)
+    except (binascii.Error, ValueError) as e:
+        raise RequestError(400, "bad_image", f"image_url is not valid base64: {e}",
+                           "image_url") from e
+    context = " ".join(t.strip() for t in texts if t.strip())
+    if context.startswith(BASE_INSTRUCTION):
+        context = context[len(BASE_INSTRUCTION):].strip()
+    return data, context
+
+
+async def handle_chat(request: web.Request) -> web.Response:
+    t0 = time.perf_counter()
+    state = request.app[STATE]
+    _check_length(request, state)
+    if request.content_type != "application/json":
+        raise RequestError(415, "unsupported_media_type",
+                           f"Content-Type {request.content_type!r}: send application/json",
+                           "Content-Type")
+    raw_body = await request.read()
+    try:
+        body = json.loads(raw_body)
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RequestError(400, "invalid_json", f"the body is not valid JSON: {e}") from e
+    data, context = _chat_inputs(body)
+    context = _check_context(context, state.max_context_chars, "messages.content")
+    t1 = time.perf_counter()
+    image = await _decode(data, state, "image_url")
+    t2 = time.perf_counter()
+    result = await _estimate(state, image, context, _query_numbers({}, context))
+    latency = {**result.latency_ms, "read": _ms(t0, t1), "decode": _ms(t1, t2),
+               "server_total": _ms(t0, time.perf_counter())}
+    content = json.dumps({"risk": round(result.risk, 6)}) if result.valid else result.raw
+    return web.json_response({
+        "id": f"chatcmpl-{uuid.uuid4().hex}",
+        "object": "chat.completion",
+        "created": int(time.time()),
+        "model": state.model_name,
+        "choices": [{"index": 0, "finish_reason": "stop",
+                     "message": {"role": "assistant", "content": content}}],
+        "alphaadj": {"risk": result.risk, "valid": result.valid, "raw": result.raw,
+                     "error": result.error, "latency_ms": latency},
+    })
+
+
+@web.middleware
+async def json_errors(request: web.Request, handler):
+    """Every failure as a JSON error; the server never goes down on a request."""
+    try:
+        return await handler(request)
+    except RequestError as e:
+        return json_error(e.status, e.code, e.message, e.param)
+    except web.HTTPException as e:
+        if e.status < 400:
+            raise
+        return json_error(e.status, _STATUS_CODES.get(e.status, f"http_{e.status}"),
+                          e.text or e.reason)
+    except asyncio.CancelledError:
+        raise
+    except Exception as e:
+        log.exception("unhandled error in %s", request.path)
+        return json_error(500, "internal_error", f"{type(e).__name__}: {e}")
+
+
+def make_app(model: RiskModel, *, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
+             max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS,
+             max_context_chars: int = DEFAULT_MAX_CONTEXT_CHARS,
+             model_name: Optional[str] = None, close_model: bool = False) -> web.Application:
+    """The aiohttp application serving ``model`` (see the module doc)."""
+    if not isinstance(model, RiskModel):
+        raise TypeError(f"model must be a RiskModel, got {type(model).__name__}")
+    for field, value in (("max_body_bytes", max_body_bytes), ("max_image_pixels", max_image_pixels),
+                         ("max_context_chars", max_context_chars)):
+        if not isinstance(value, int) or value < 1:
+            raise ValueError(f"{field} must be a positive int, got {value!r}")
+    # Headers may carry the context: let the HTTP parser take it, so that our own length
+    # check answers with a JSON error.
+    line = max(8190, 4 * max_context_chars + 1024)
+    app = web.Application(client_max_size=max_body_bytes, middlewares=[json_errors],
+                          handler_args={"max_field_size": line, "max_line_size": line})
+    executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="risk-model")
+    app[STATE] = ServiceState(model, executor, max_body_bytes, max_image_pixels,
+                              max_context_chars, model_name or getattr(model, "name", "risk-model"))
+
+    async def on_cleanup(app: web.Application) -> None:
+        executor.shutdown(wait=False, cancel_futures=True)
+        if close_model:
+            model.close()
+
+    app.on_cleanup.append(on_cleanup)
+    app.router.add_post("/risk", handle_risk)
+    app.router.add_get("/health", handle_health)
+    app.router.add_get("/v1/models", handle_models)
+    app.router.add_post("/v1/chat/completions", handle_chat)
+    return app
+
+
+class ServerThread:
+    """Serve an app on ``host:port`` (0 = a free port) from a background thread.
+
+    For tests, benchmarks and embedding; ``url`` is set once it listens.
+    """
+
+    def __init__(self, app: web.Application, host: str = "127.0.0.1", port: int = 0):
+        self.app, self.host, self.port = app, host, port
+        self.url: Optional[str] = None
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._error: Optional[BaseException] = None
+        self._runner: Optional[web.AppRunner] = None
+        self._thread = threading.Thread(target=self._main, name="risk-server", daemon=True)
+
+    def _main(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self._start())
+        except BaseException as e:  # reported to start()
+            self._error = e
+            self._ready.set()
+            return
+        self._ready.set()
+        self._loop.run_forever()
+        self._loop.run_until_complete(self._loop.shutdown_default_executor())
+        self._loop.close()
+
+    async def _start(self) -> None:
+        self._runner = web.AppRunner(self.app, access_log=None, shutdown_timeout=2.0)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port)
+        await site.start()
+        self.port = self._runner.addresses[0][1]
+        self.url = f"http://{self.host}:{self.port}"
+
+    def start(self, timeout_s: float = 10.0) -> ServerThread:
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise TimeoutError("risk server did not start")
+        if self._error is not None:
+            raise self._error
+        return self
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Close the listener and open connections, then end the thread."""
+        if not self._thread.is_alive():
+            return
+        if self._runner is not None:
+            done = asyncio.run_coroutine_threadsafe(self._runner.cleanup(), self._loop)
+            try:
+                done.result(timeout=timeout_s)
+            except Exception as e:
+                log.warning("risk server cleanup: %s: %s", type(e).__name__, e)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=timeout_s)
+
+    def __enter__(self) -> ServerThread:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# ---- CLI: alphaadj serve ----------------------------------------------------------------
+BACKENDS = ("llava", "tiny", "embedded")
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Options of ``alphaadj serve``."""
+    parser.add_argument("--backend", choices=BACKENDS, default="tiny",
+                        help="llava: a local llava-hf folder (--model); tiny: the offline test "
+                             "model (built on first use); embedded: the small RGB model")
+    parser.add_argument("--model", default=None, metavar="PATH",
+                        help="local model folder (required for llava; optional for tiny/embedded)")
+    parser.add_argument("--quant", choices=["4bit"], default=None,
+                        help="4-bit NF4 weights through bitsandbytes (llava/tiny)")
+    parser.add_argument("--mode", choices=["generate", "score"], default="generate",
+                        help="generate: strict-JSON generation (the paper); score: one forward "
+                             "pass, expected value over the digit tokens")
+    parser.add_argument("--max-new-tokens", type=int, default=12, metavar="N")
+    parser.add_argument("--device", default=None, help="cpu | cuda[:N] (default: cuda if present)")
+    parser.add_argument("--dtype", default=None, help="float32 | float16 | bfloat16")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, default=8000, help="TCP port (0 = any free port)")
+    parser.add_argument("--max-body-mb", type=float, default=DEFAULT_MAX_BODY_BYTES / MIB)
+    parser.add_argument("--torch-threads", type=int, default=None, metavar="N",
+                        help="torch.set_num_threads(N) before loading")
+    return parser
+
+
+def build_model(args: argparse.Namespace) -> RiskModel:
+    """The RiskModel named by the CLI options; ValueError/OSError name the problem."""
+    if args.backend == "embedded":
+        from alphaadj_drake.models.embedded import EmbeddedRiskModel
+
+        if args.quant or args.mode != "generate":
+            log.warning("--quant/--mode apply to llava/tiny only; ignored for embedded")
+        return EmbeddedRiskModel.load(args.model)
+    from alphaadj_drake.models.llava import LlavaRiskModel
+
+    options = dict(quant=args.quant, mode=args.mode, dtype=args.dtype, device=args.device,
+                   max_new_tokens=args.max_new_tokens)
+    if args.backend == "llava":
+        if not args.model:
+            raise ValueError("--model PATH is required with --backend llava (a local llava-hf "
+                             "folder); use --backend tiny for the offline test model")
+        return LlavaRiskModel.from_folder(args.model, **options)
+    return LlavaRiskModel.tiny(folder=args.model, **options)
+
+
+async def _serve_forever(app: web.Application, host: str, port: int) -> None:
+    runner = web.AppRunner(app, shutdown_timeout=5.0)
+    await runner.setup()
+    try:
+        site = web.TCPSite(runner, host, port)
+        await site.start()
+        bound = runner.addresses[0][1]
+        info = app[STATE].model.describe()
+        print(f"alphaadj risk service on http://{host}:{bound}  model={app[STATE].model_name} "
+              f"mode={info.get('mode')} device={info.get('device')} quant={info.get('quant')}",
+              flush=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+        await stop.wait()
+    finally:
+        await runner.cleanup()
+
+
+def run(args: argparse.Namespace) -> int:
+    """``alphaadj serve``: load the model and serve until SIGINT/SIGTERM. Returns an exit code."""
+    if not 0 <= args.port <= 65535:
+        print(f"error: --port must be in 0..65535, got {args.port}", file=sys.stderr)
+        return 2
+    if args.max_body_mb <= 0:
+        print(f"error: --max-body-mb must be > 0, got {args.max_body_mb}", file=sys.stderr)
+        return 2
+    if args.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, args.torch_threads))
+    try:
+        model = build_model(args)
+    except (ValueError, OSError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    app = make_app(model, max_body_bytes=int(args.max_body_mb * MIB), close_model=True)
+    try:
+        asyncio.run(_serve_forever(app, args.host, args.port))
+    except KeyboardInterrupt:
+        pass
+    except OSError as e:  # port in use, bad host
+        print(f"error: cannot listen on {args.host}:{args.port}: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = configure_parser(argparse.ArgumentParser(
+        prog="python -m alphaadj_drake.models.server", description="The VLM risk service."))
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

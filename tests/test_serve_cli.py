@@ -1,0 +1,96 @@
+"""``alphaadj serve``: option errors, and a real server process that starts, answers, stops."""
+
+import os
+
+os.environ["HF_HUB_OFFLINE"] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import urllib.request  # noqa: E402
+
+import pytest  # noqa: E402
+from fixtures_vlm import query, tiny_folder  # noqa: E402
+
+from alphaadj_drake.models import server  # noqa: E402
+from alphaadj_drake.models.http_client import HttpRiskModel  # noqa: E402
+
+
+def parse(argv):
+    return server.configure_parser(argparse.ArgumentParser()).parse_args(argv)
+
+
+def test_defaults():
+    args = parse([])
+    assert (args.backend, args.mode, args.quant, args.host, args.port) == (
+        "tiny", "generate", None, "127.0.0.1", 8000)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--backend", "llava"], "--model PATH is required"),
+    (["--backend", "llava", "--model", "/no/such/llava"], "does not exist"),
+    (["--backend", "tiny", "--device", "tpu"], "device"),
+    (["--port", "70000"], "--port"),
+    (["--max-body-mb", "0"], "--max-body-mb"),
+])
+def test_bad_options_exit_2_with_a_message(argv, message, capsys):
+    assert server.run(parse(argv)) == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--backend", "gpt"], ["--quant", "8bit"],
+                                  ["--mode", "sample"]])
+def test_choices_are_enforced_by_the_parser(argv):
+    with pytest.raises(SystemExit):
+        parse(argv)
+
+
+def test_server_process_starts_answers_and_stops_on_sigterm():
+    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "alphaadj_drake.models.server", "--backend", "tiny",
+           "--model", str(tiny_folder()), "--mode", "score", "--port", "0",
+           "--torch-threads", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env,
+                            text=True)
+    banner = {}
+
+    def read():
+        for line in proc.stdout:
+            if "risk service on " in line:
+                banner["line"] = line
+                return
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout=120)
+    try:
+        assert "line" in banner, "no banner within 120 s"
+        url = banner["line"].split("risk service on ", 1)[1].split()[0]
+        assert url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(f"{url}/health", timeout=30) as resp:
+            health = json.loads(resp.read())
+        assert health["mode"] == "score" and health["device"] == "cpu"
+        with HttpRiskModel(url, timeout_s=30) as client:
+            result = client.estimate(query())
+        assert result.valid and 0.0 <= result.risk <= 1.0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=30)
+    assert rc == 0
+
+
+def test_embedded_backend_is_served_with_its_numbers():
+    try:
+        model = server.build_model(parse(["--backend", "embedded"]))
+    except (FileNotFoundError, ImportError) as e:
+        pytest.skip(f"embedded weights not available: {e}")
+    from fixtures_vlm import serve
+
+    from alphaadj_drake.models.prompt import controller_context
+
+    with serve(model) as url, HttpRiskModel(url, timeout_s=30) as client:
+        result = client.estimate(query(context=controller_context(0.5, 0.4)))
+    assert result.valid and 0.0 <= result.risk <= 1.0
