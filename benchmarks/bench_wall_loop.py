@@ -39,7 +39,7 @@ def wait_healthy(url: str, timeout_s: float = 120.0) -> None:
     raise RuntimeError(f"server at {url} did not become healthy in {timeout_s} s")
 
 
-def run(url: str, seconds: float) -> dict:
+def run(url: str, seconds: float, env: str) -> dict:
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import EventStatus
 
@@ -54,7 +54,7 @@ def run(url: str, seconds: float) -> dict:
     params = AlphaAdjParams()
     params.latency.mode = "wall"
     model = HttpRiskModel(url, timeout_s=2.0)
-    h = build_navigation_diagram(scenario, "alphaadj", model, params, env="warehouse")
+    h = build_navigation_diagram(scenario, "alphaadj", model, params, env=env)
     simulator = Simulator(h.diagram)
     lags, inner = [], h.monitor.simulator_monitor()
     t0 = [None]
@@ -89,6 +89,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--url", default=None, help="use a running server instead of starting one")
+    ap.add_argument("--mode", default="score", choices=("score", "generate"),
+                    help="the tiny model's mode (random weights write no JSON in generate)")
+    ap.add_argument("--env", default="toy", choices=("toy", "warehouse"))
     args = ap.parse_args(argv)
     server = None
     url = args.url
@@ -97,15 +100,17 @@ def main(argv=None) -> int:
         url = f"http://127.0.0.1:{port}"
         env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
         server = subprocess.Popen([sys.executable, "-m", "alphaadj_drake.cli", "serve", "--backend",
-                                   "tiny", "--host", "127.0.0.1", "--port", str(port)], env=env)
+                                   "tiny", "--mode", args.mode, "--host", "127.0.0.1",
+                                   "--port", str(port)], env=env)
     try:
         wait_healthy(url)
-        r = run(url, args.seconds)
+        r = run(url, args.seconds, args.env)
     finally:
         if server is not None:
             server.terminate()
             server.wait(timeout=10)
-    print(f"machine: {os.cpu_count()} CPUs; server: tiny LLaVA over HTTP at {url}")
+    print(f"machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; server: tiny LLaVA "
+          f"({args.mode}) over HTTP at {url}; env {args.env}")
     print("| figure | measured | goal |")
     print("| --- | --- | --- |")
     print(f"| control rate in wall mode | {r['rate_hz']:.2f} Hz over {r['wall_s']:.1f} s | 60.0 Hz |")

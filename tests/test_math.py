@@ -96,3 +96,23 @@ def test_is_stale_threshold_and_no_estimate():
     assert is_stale(10.51, 9.0, 1.5)
     assert is_stale(0.0, -math.inf, 1.5)
     assert is_stale(3.0, math.nan, 1.5)
+
+
+def test_vectorised_obstacle_motion_matches_the_per_obstacle_formulas():
+    from alphaadj_drake.scenarios.schema import (
+        Linear,
+        Obstacle,
+        ObstacleMotion,
+        SinusoidY,
+        obstacle_center,
+        obstacle_velocity,
+    )
+    obstacles = [Obstacle(center=[1.0, 2.0]),
+                 Obstacle(center=[5.0, 0.0], motion=SinusoidY(amplitude=1.2, omega=0.55, phase=0.3)),
+                 Obstacle(center=[7.0, 0.1], motion=Linear(velocity=[-0.35, 0.05]))]
+    motion = ObstacleMotion(obstacles)
+    for t in (0.0, 1.7, 12.25):
+        centers, velocities = motion.states(t)
+        for j, ob in enumerate(obstacles):
+            np.testing.assert_allclose(centers[j], obstacle_center(ob, t), atol=1e-12)
+            np.testing.assert_allclose(velocities[j], obstacle_velocity(ob, t), atol=1e-12)

@@ -175,3 +175,13 @@ def test_moving_obstacle_term_makes_the_robot_give_way():
     with_term, without = run(True), run(False)
     assert np.min(with_term["u_safe_x"]) < np.min(without["u_safe_x"]) - 0.1
     assert np.min(with_term["clearance_m"]) > np.min(without["clearance_m"])
+
+
+def test_fixed_methods_skip_the_unused_risk_without_changing_the_motion():
+    cfg = RolloutConfig(scenario="cluttered", method="fixed:1.5", risk="oracle", seed=2)
+    skipped = run_rollout(cfg)
+    cfg.skip_unused_risk = False
+    full = run_rollout(cfg)
+    assert skipped.metrics["vlm_valid"] == 0 and full.metrics["vlm_valid"] > 0
+    for k in ("x", "y", "psi", "u_safe_x", "u_safe_y", "alpha_final"):
+        assert np.array_equal(skipped.trajectory[k], full.trajectory[k]), k

@@ -11,8 +11,12 @@ from typing import Optional, Union
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from alphaadj_drake.diagrams.navigation import NavigationHandles, build_navigation_diagram
-from alphaadj_drake.models.base import RiskModel
+from alphaadj_drake.diagrams.navigation import (
+    NavigationHandles,
+    build_navigation_diagram,
+    parse_method,
+)
+from alphaadj_drake.models.base import RiskModel, RiskResult
 from alphaadj_drake.params import CONTROL_DT, CONTROL_RATE_HZ, AlphaAdjParams
 from alphaadj_drake.scenarios.schema import ENVIRONMENTS, Scenario, load_scenario
 from alphaadj_drake.systems.cbf_qp_controller import QpStatus
@@ -42,6 +46,16 @@ def apply_latency_spec(spec: str, params: AlphaAdjParams) -> AlphaAdjParams:
     return params
 
 
+class UnusedRiskModel(RiskModel):
+    """Stands in for the risk backend of a fixed-alpha method, which never reads the risk."""
+
+    name = "unused"
+    needs_image = False
+
+    def estimate(self, query) -> RiskResult:
+        return RiskResult.invalid("unused: the method's alpha is fixed")
+
+
 @dc.dataclass
 class RolloutConfig:
     scenario: Union[str, Scenario] = "frontal"   # built-in name, YAML path or a Scenario
@@ -53,6 +67,8 @@ class RolloutConfig:
     params: AlphaAdjParams = dc.field(default_factory=AlphaAdjParams)
     record_frames: bool = False
     randomize: bool = True                       # apply the scenario's seeded randomisation
+    # Fixed-alpha methods ignore the risk: skip its camera and model (same trajectory, faster).
+    skip_unused_risk: bool = True
 
     def validate(self) -> RolloutConfig:
         if self.env not in ENVIRONMENTS:
@@ -116,7 +132,10 @@ def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None
     scenario = base.randomized(config.seed) if config.randomize else copy.deepcopy(base)
     scenario.validate(robot_radius=params.robot.radius)
     own_model = risk_model is None
-    if own_model:
+    risk_used = parse_method(config.method, params).fixed_alpha is None
+    if own_model and not risk_used and config.skip_unused_risk:
+        risk_model = UnusedRiskModel()
+    elif own_model:
         from alphaadj_drake.models.registry import make_risk_model
         risk_model = make_risk_model(config.risk)
     handles: Optional[NavigationHandles] = None

@@ -162,12 +162,31 @@ def obstacle_velocity(ob: Obstacle, t: float) -> np.ndarray:
 
 def obstacle_states(obstacles: typing.Sequence[Obstacle], t: float):
     """Centres (n, 2) and velocities (n, 2) at time t."""
-    n = len(obstacles)
-    centers, velocities = np.zeros((n, 2)), np.zeros((n, 2))
-    for j, ob in enumerate(obstacles):
-        centers[j] = obstacle_center(ob, t)
-        velocities[j] = obstacle_velocity(ob, t)
-    return centers, velocities
+    return ObstacleMotion(obstacles).states(t)
+
+
+class ObstacleMotion:
+    """The motions of a list of obstacles, as arrays: states(t) without a Python loop."""
+
+    def __init__(self, obstacles: typing.Sequence[Obstacle]):
+        n = len(obstacles)
+        self.c0 = np.array([ob.center for ob in obstacles], dtype=float).reshape(n, 2)
+        self.linear_v = np.zeros((n, 2))
+        self.amp, self.omega, self.phase = np.zeros(n), np.zeros(n), np.zeros(n)
+        for j, ob in enumerate(obstacles):
+            m = ob.motion
+            if isinstance(m, SinusoidY):
+                self.amp[j], self.omega[j], self.phase[j] = m.amplitude, m.omega, m.phase
+            elif isinstance(m, Linear):
+                self.linear_v[j] = m.velocity
+
+    def states(self, t: float):
+        arg = self.omega * t + self.phase
+        centers = self.c0 + self.linear_v * t
+        centers[:, 1] += self.amp * np.sin(arg)
+        velocities = self.linear_v.copy()
+        velocities[:, 1] += self.amp * self.omega * np.cos(arg)
+        return centers, velocities
 
 
 # ---------------------------------------------------------------- loading

@@ -171,6 +171,9 @@ class AsyncRiskEstimator(LeafSystem):
     def _update(self, context, discrete_state):
         t = context.get_time()
         step = int(round(t / self._dt))
+        capture = step % self._query.every_n_steps == 0
+        if not capture and not self._pending:
+            return  # nothing to do: the discrete state keeps its value
         x = np.array(context.get_discrete_state(self._xd).get_value())
         for request_id in list(self._pending):
             req = self._pending[request_id]
@@ -193,7 +196,7 @@ class AsyncRiskEstimator(LeafSystem):
                 self.errors[str(result.error)] += 1
             if request_id in self.frames:
                 self.frames[request_id][2] = result.risk
-        if step % self._query.every_n_steps == 0:
+        if capture:
             if len(self._pending) + self._running_abandoned() < self._lat.max_in_flight:
                 request_id = int(x[_I["next_id"]])
                 self._pending[request_id] = self._submit(context, request_id, t)

@@ -84,7 +84,7 @@ class CbfQp:
         if not result.is_success():
             return None, QpStatus.FALLBACK_BRAKE
         u = result.GetSolution(self.u)
-        if not np.all(np.isfinite(u)):
+        if not math.isfinite(u[0] + u[1]):
             return None, QpStatus.FALLBACK_BRAKE
         return u, QpStatus.SOLVED
 
@@ -92,8 +92,9 @@ class CbfQp:
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     """The safe velocity and its status; never NaN."""
     p = np.asarray(p, float)
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(u_nom)) and math.isfinite(alpha)
-            and np.all(np.isfinite(centers)) and np.all(np.isfinite(velocities))):
+    # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
+    total = float(p.sum() + np.sum(u_nom) + np.sum(centers) + np.sum(velocities)) + alpha
+    if not math.isfinite(total):
         return np.zeros(2), QpStatus.BAD_INPUT
     A, b = cbf_constraints(p, centers, velocities, radii_sum, max(0.0, alpha))
     u, status = qp.solve(u_nom, A, b)

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from alphaadj_drake.scenarios.schema import Obstacle, obstacle_states
+from alphaadj_drake.scenarios.schema import Obstacle, ObstacleMotion
 
 
 class ObstacleSource(LeafSystem):
@@ -15,13 +15,13 @@ class ObstacleSource(LeafSystem):
 
     def __init__(self, obstacles: Sequence[Obstacle]):
         super().__init__()
-        self._obstacles = list(obstacles)
-        self.num_obstacles = len(self._obstacles)
+        self._motion = ObstacleMotion(list(obstacles))
+        self.num_obstacles = len(obstacles)
         self.DeclareVectorOutputPort("obstacle_states", 4 * self.num_obstacles,
                                      self._calc_states, {self.time_ticket()})
 
     def _calc_states(self, context, output: BasicVector):
-        centers, velocities = obstacle_states(self._obstacles, context.get_time())
+        centers, velocities = self._motion.states(context.get_time())
         output.SetFromVector(pack_obstacle_states(centers, velocities))
 
 

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 
@@ -37,27 +38,36 @@ class SafetyGeometry(LeafSystem):
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._velocity = self.DeclareVectorInputPort("velocity", 2)
         self._obstacles = self.DeclareVectorInputPort("obstacle_states", 4 * n)
-        self.DeclareVectorOutputPort("margin", 1, self._calc_margin)
-        self.DeclareVectorOutputPort("h_min", 1, self._calc_h_min)
-        self.DeclareVectorOutputPort("clearance", 1, self._calc_clearance)
-        self.DeclareVectorOutputPort("speed", 1, self._calc_speed)
+        # [margin, h_min, clearance], computed once per context change.
+        self._geometry = self.DeclareCacheEntry(
+            "safety_geometry",
+            ValueProducer(allocate=lambda: AbstractValue.Make(BasicVector(3)),
+                          calc=self._calc_geometry),
+            {self._state.ticket(), self._obstacles.ticket()})
+        cached = {self._geometry.ticket()}
+        self.DeclareVectorOutputPort("margin", 1, self._output(0), cached)
+        self.DeclareVectorOutputPort("h_min", 1, self._output(1), cached)
+        self.DeclareVectorOutputPort("clearance", 1, self._output(2), cached)
+        self.DeclareVectorOutputPort("speed", 1, self._calc_speed, {self._velocity.ticket()})
 
-    def _inputs(self, context):
+    def _calc_geometry(self, context, value):
+        out = value.get_mutable_value()
+        if len(self._radii_sum) == 0:
+            out.SetFromVector([np.inf, np.inf, np.inf])
+            return
         p = self._state.Eval(context)
         centers, _ = unpack_obstacle_states(self._obstacles.Eval(context))
-        return p, centers
+        d = centers - p[:2]
+        dist2 = np.einsum("ij,ij->i", d, d)
+        dist = np.sqrt(dist2)
+        out.SetFromVector([float(np.min(dist - self._radii_sum)),
+                           float(np.min(dist2 - self._radii_sum ** 2)),
+                           float(np.min(dist - self._radii_body))])
 
-    def _calc_margin(self, context, output: BasicVector):
-        p, c = self._inputs(context)
-        output.SetAtIndex(0, float(np.min(clearances(p, c, self._radii_sum))) if len(c) else np.inf)
-
-    def _calc_h_min(self, context, output: BasicVector):
-        p, c = self._inputs(context)
-        output.SetAtIndex(0, float(np.min(barrier_values(p, c, self._radii_sum))) if len(c) else np.inf)
-
-    def _calc_clearance(self, context, output: BasicVector):
-        p, c = self._inputs(context)
-        output.SetAtIndex(0, float(np.min(clearances(p, c, self._radii_body))) if len(c) else np.inf)
+    def _output(self, index: int):
+        def calc(context, output: BasicVector):
+            output.SetAtIndex(0, self._geometry.Eval(context).GetAtIndex(index))
+        return calc
 
     def _calc_speed(self, context, output: BasicVector):
         output.SetAtIndex(0, self._velocity.Eval(context)[0])

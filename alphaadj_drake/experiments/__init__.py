@@ -1,0 +1,1 @@
+"""Batch experiments: the runner, the tables and report, and the figures."""

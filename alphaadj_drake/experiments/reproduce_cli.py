@@ -1,0 +1,339 @@
+"""``alphaadj reproduce``: the paper's table, figures and headlines in one command.
+
+    alphaadj reproduce --runs 25 --risk embedded --out results/
+    alphaadj reproduce --quick --risk embedded,oracle --out /tmp/quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses as dc
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from alphaadj_drake.experiments import figures, report, runner
+from alphaadj_drake.params import AlphaAdjParams
+from alphaadj_drake.scenarios.schema import BUILTIN_SCENARIOS, ENVIRONMENTS
+
+PAPER_RUNS = 25
+# The paper sweeps its [alpha_min, alpha_max] = [0.1, 0.6] in 6 points; we sweep ours.
+SWEEP_POINTS = 6
+QUICK_SWEEP_POINTS = 3
+SWEEP_RUNS = 10                      # the paper's sweep averages 10 runs
+QUICK_SCENARIOS = ("frontal", "cluttered")   # the sweep needs cluttered
+
+
+def _csv_list(text: str) -> list[str]:
+    return [t.strip() for t in str(text).split(",") if t.strip()]
+
+
+def _flat(values) -> list[str]:
+    """--envs a b, --envs a,b and repeated flags all give [a, b]."""
+    out = []
+    for v in values or []:
+        out += _csv_list(v)
+    return list(dict.fromkeys(out))
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output folder (resumes if it has results)")
+    parser.add_argument("--runs", type=int, default=None,
+                        help=f"seeds per setup (default {PAPER_RUNS}; 1 with --quick)")
+    parser.add_argument("--risk", default="embedded",
+                        help="risk backend(s), comma-separated: embedded, oracle, tiny, "
+                             "llava:PATH, http://HOST:PORT (default: embedded)")
+    parser.add_argument("--latency", default="modeled",
+                        help="latency mode(s), comma-separated: modeled | modeled:<mean_s> | wall")
+    parser.add_argument("--quick", action="store_true",
+                        help="reduced run that still writes every file: 1 seed, frontal and "
+                             "cluttered in both environments, a 3-point sweep")
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="parallel rollouts (default: the number of CPUs)")
+    parser.add_argument("--executor", choices=runner.EXECUTORS, default="process")
+    parser.add_argument("--ray-address", default=None,
+                        help="Ray cluster address for --executor ray (default: a local Ray)")
+    parser.add_argument("--envs", nargs="+", default=None,
+                        help=f"environments (default: {' '.join(ENVIRONMENTS)})")
+    parser.add_argument("--scenarios", nargs="+", default=None,
+                        help="built-in names or YAML paths (default: all four; "
+                             "frontal cluttered with --quick)")
+    parser.add_argument("--methods", nargs="+", default=None,
+                        help="default: " + " ".join(report.MAIN_METHODS))
+    parser.add_argument("--sweep-alphas", default=None,
+                        help="fixed alphas for the sweep in the warehouse cluttered field, "
+                             "comma-separated (default: 6 points from alpha_min to alpha_max, "
+                             "3 with --quick; 'none' to skip)")
+    parser.add_argument("--sweep-runs", type=int, default=None,
+                        help=f"seeds per sweep alpha (default min(runs, {SWEEP_RUNS}))")
+    parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--params", default=None,
+                        help="YAML file of AlphaAdjParams (default: the built-in values)")
+    parser.add_argument("--report-only", action="store_true",
+                        help="rewrite the tables and figures from results.csv, run nothing")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    # For tests and other simulators: 'module:function' with a RolloutConfig beside it.
+    parser.add_argument("--rollout", default=runner.DEFAULT_ROLLOUT, help=argparse.SUPPRESS)
+
+
+class UsageError(ValueError):
+    pass
+
+
+def _load_params(path) -> AlphaAdjParams:
+    from alphaadj_drake.cli import load_params
+    try:
+        return load_params(path).validate()
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _check_method(m: str) -> str:
+    if m in report.MAIN_METHODS:
+        return m
+    if m.startswith("fixed:"):
+        try:
+            alpha = float(m.split(":", 1)[1])
+        except ValueError:
+            alpha = float("nan")
+        if alpha > 0:
+            return f"fixed:{alpha:g}"
+    raise UsageError(f"--methods: unknown method {m!r}; use {', '.join(report.MAIN_METHODS)} "
+                     "or fixed:<alpha> with alpha > 0")
+
+
+def _check_scenario(s: str) -> str:
+    if s in BUILTIN_SCENARIOS or Path(s).suffix in (".yaml", ".yml"):
+        if s not in BUILTIN_SCENARIOS and not Path(s).is_file():
+            raise UsageError(f"--scenarios: file {s!r} does not exist")
+        return s
+    raise UsageError(f"--scenarios: unknown scenario {s!r}; use {', '.join(BUILTIN_SCENARIOS)} "
+                     "or a path to a .yaml file")
+
+
+def _check_latency(text: str) -> str:
+    if text in ("modeled", "wall"):
+        return text
+    if text.startswith("modeled:"):
+        try:
+            if float(text.split(":", 1)[1]) >= 0:
+                return text
+        except ValueError:
+            pass
+    raise UsageError(f"--latency: {text!r} is not valid; use modeled, modeled:<mean_s> "
+                     "(mean_s >= 0) or wall")
+
+
+def _check_risk(spec: str) -> str:
+    """Build the backend once here, so a bad spec fails before any rollout."""
+    from alphaadj_drake.models.registry import make_risk_model
+    try:
+        model = make_risk_model(spec)
+    except ValueError as e:
+        raise UsageError(f"--risk: {e}") from None
+    except Exception as e:  # a backend that cannot load (missing weights, bad folder)
+        raise UsageError(f"--risk {spec!r} cannot be used: {type(e).__name__}: {e}") from None
+    try:
+        model.close()
+    except Exception:
+        pass
+    return spec
+
+
+@dc.dataclass
+class Plan:
+    out: Path
+    runs: int
+    risks: list
+    latencies: list
+    envs: list
+    scenarios: list
+    methods: list
+    sweep_alphas: list
+    sweep_runs: int
+    seed: int
+    params: AlphaAdjParams
+    jobs: int
+    executor: str
+    ray_address: Optional[str]
+    progress: bool
+    rollout: str = runner.DEFAULT_ROLLOUT
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.runs))
+
+    @property
+    def has_sweep(self) -> bool:
+        return bool(self.sweep_alphas) and report.SWEEP_ENV in self.envs \
+            and report.SWEEP_SCENARIO in self.scenarios
+
+
+def default_sweep_alphas(params: AlphaAdjParams, points: int) -> list[float]:
+    """``points`` alphas evenly from alpha_min to alpha_max (4 significant digits)."""
+    lo, hi = params.risk_map.alpha_min, params.risk_map.alpha_max
+    return sorted({float(f"{a:.4g}") for a in np.linspace(lo, hi, points)})
+
+
+def build_plan(args: argparse.Namespace) -> Plan:
+    """Checks every option; UsageError names the option and the fix."""
+    quick = bool(args.quick)
+    runs = args.runs if args.runs is not None else (1 if quick else PAPER_RUNS)
+    if runs < 1:
+        raise UsageError(f"--runs must be >= 1, got {runs}")
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    if jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {jobs}")
+    envs = _flat(args.envs) or list(ENVIRONMENTS)
+    for e in envs:
+        if e not in ENVIRONMENTS:
+            raise UsageError(f"--envs: unknown environment {e!r}; use {', '.join(ENVIRONMENTS)}")
+    default_scenarios = QUICK_SCENARIOS if quick else BUILTIN_SCENARIOS
+    scenarios = [_check_scenario(s) for s in (_flat(args.scenarios) or list(default_scenarios))]
+    methods = list(dict.fromkeys(_check_method(m) for m in
+                                 (_flat(args.methods) or list(report.MAIN_METHODS))))
+    risks = _csv_list(args.risk)
+    if not risks:
+        raise UsageError("--risk needs at least one backend, e.g. --risk embedded")
+    latencies = [_check_latency(x) for x in _csv_list(args.latency)] or ["modeled"]
+    params = _load_params(args.params)
+    if args.sweep_alphas is None:
+        alphas = default_sweep_alphas(params, QUICK_SWEEP_POINTS if quick else SWEEP_POINTS)
+    elif args.sweep_alphas.strip().lower() == "none":
+        alphas = []
+    else:
+        try:
+            alphas = [float(a) for a in _csv_list(args.sweep_alphas)]
+        except ValueError:
+            raise UsageError(f"--sweep-alphas must be comma-separated numbers or 'none', got "
+                             f"{args.sweep_alphas!r}") from None
+        if any(not a > 0 for a in alphas):
+            raise UsageError(f"--sweep-alphas must all be > 0, got {alphas}")
+    sweep_runs = args.sweep_runs if args.sweep_runs is not None else min(runs, SWEEP_RUNS)
+    if sweep_runs < 1:
+        raise UsageError(f"--sweep-runs must be >= 1, got {sweep_runs}")
+    return Plan(out=Path(args.out), runs=runs, risks=risks, latencies=latencies, envs=envs,
+                scenarios=scenarios, methods=methods, sweep_alphas=alphas,
+                sweep_runs=sweep_runs, seed=int(args.seed), params=params,
+                jobs=jobs, executor=args.executor, ray_address=args.ray_address,
+                progress=not args.no_progress, rollout=args.rollout)
+
+
+def frames_job(plan: Plan) -> runner.Job:
+    """The run whose camera frames feed risk_examples.png: an image-based risk if any."""
+    risk = next((r for r in plan.risks if r != "oracle"), plan.risks[0])
+    env = report.SWEEP_ENV if report.SWEEP_ENV in plan.envs else plan.envs[0]
+    scenario = "frontal" if "frontal" in plan.scenarios else plan.scenarios[0]
+    method = "alphaadj" if "alphaadj" in plan.methods else plan.methods[0]
+    return runner.Job(env, scenario, method, risk, plan.latencies[0], plan.seed)
+
+
+def plan_tasks(plan: Plan) -> list[runner.Task]:
+    tasks = [runner.Task(j, save_trajectory=j.seed == plan.seed) for j in runner.make_jobs(
+        plan.envs, plan.scenarios, plan.methods, plan.risks, plan.latencies, plan.seeds)]
+    if plan.has_sweep:
+        sweep = [f"fixed:{a:g}" for a in plan.sweep_alphas]
+        tasks += [runner.Task(j) for j in runner.make_jobs(
+            [report.SWEEP_ENV], [report.SWEEP_SCENARIO], sweep, plan.risks, plan.latencies,
+            range(plan.seed, plan.seed + plan.sweep_runs))]
+    tasks.append(runner.Task(frames_job(plan), save_trajectory=True, record_frames=True))
+    return runner.merge_tasks(tasks)
+
+
+def figure_plan(plan: Plan) -> figures.FigurePlan:
+    ordered = report.variants({(r, la): None for r in plan.risks for la in plan.latencies})
+    risk, latency = ordered[0]
+    return figures.FigurePlan(risk=risk, latency=latency, envs=plan.envs,
+                              scenarios=plan.scenarios, methods=plan.methods, seed=plan.seed,
+                              frames_job=frames_job(plan))
+
+
+def plan_rows(plan: Plan, tasks) -> tuple[list[dict], int]:
+    """The rows of this plan's jobs (the latest per job, current params only), and how many
+    rows of results.csv were made with other parameters."""
+    all_rows = runner.read_results(plan.out / runner.RESULTS_FILE)
+    sha = runner.params_sha(plan.params)
+    rows = runner.latest_rows(all_rows, sha)
+    stale = sum(1 for r in all_rows if r.get("params_sha") != sha)
+    return [rows[t.job.key()] for t in tasks if t.job.key() in rows], stale
+
+
+def run(args: argparse.Namespace) -> int:
+    started = time.perf_counter()
+    try:
+        plan = build_plan(args)
+        if not args.report_only:
+            for spec in plan.risks:
+                _check_risk(spec)
+    except UsageError as e:
+        print(f"alphaadj reproduce: error: {e}", file=sys.stderr)
+        return 2
+    plan.out.mkdir(parents=True, exist_ok=True)
+    from pydrake.common.yaml import yaml_dump_typed
+    (plan.out / "params.yaml").write_text(yaml_dump_typed(plan.params))
+    tasks = plan_tasks(plan)
+    summary = None
+    if not args.report_only:
+        try:
+            summary = runner.run_batch(tasks, plan.out, params=plan.params, jobs=plan.jobs,
+                                       executor=plan.executor, ray_address=plan.ray_address,
+                                       progress=plan.progress, rollout=plan.rollout)
+        except ValueError as e:  # e.g. an old results.csv with other columns
+            print(f"alphaadj reproduce: error: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("interrupted: finished rows are in results.csv; rerun the same command to "
+                  "resume", file=sys.stderr)
+            return 130
+    rows, other_params = plan_rows(plan, tasks)
+    if other_params:
+        print(f"note: {other_params} rows of {plan.out / runner.RESULTS_FILE} were made with "
+              "other parameters and are ignored (their jobs rerun unless --report-only)",
+              file=sys.stderr)
+    settings = {
+        "runs per setup": f"{plan.runs} (seeds {plan.seed}..{plan.seed + plan.runs - 1})",
+        "environments": ", ".join(plan.envs), "scenarios": ", ".join(plan.scenarios),
+        "methods": ", ".join(plan.methods),
+        "sweep": (f"fixed α {', '.join(f'{a:g}' for a in plan.sweep_alphas)}, "
+                  f"{plan.sweep_runs} runs each" if plan.has_sweep else "not run"),
+        "params": f"params.yaml (sha {runner.params_sha(plan.params)})",
+        "rollouts in this report": f"{len(rows)} of {len(tasks)} planned",
+    }
+    if other_params:
+        settings["ignored"] = f"{other_params} rows made with other parameters"
+    if summary is not None:
+        settings["this invocation"] = (
+            f"{summary.ran} rollouts run, {summary.skipped} resumed from results.csv, "
+            f"{summary.wall_s:.1f} s with {plan.jobs} {plan.executor} jobs")
+    table, rep = report.write_reports(plan.out, rows, settings=settings, params=plan.params)
+    figs = figures.write_figures(plan.out, rows, figure_plan(plan))
+    cells = report.summarize(r for r in rows if r.get("error") is None)
+    for v in report.variants(cells):
+        for c in report.check_claims(cells, v, plan.params):
+            print(f"[{report.variant_label(v, report.variants(cells))}] {c.verdict}: {c.text}"
+                  f" -- {c.evidence}")
+    errors = [r for r in rows if r.get("error") is not None]
+    for p in [plan.out / runner.RESULTS_FILE, table, rep, *figs]:
+        print(f"wrote {p}")
+    print(f"reproduce: {len(rows)} rows, {len(errors)} errors, "
+          f"{time.perf_counter() - started:.1f} s")
+    if errors:
+        print(f"alphaadj reproduce: {len(errors)} rollouts failed (see report.md); rerun to "
+              "retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="alphaadj reproduce", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    configure_parser(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
