@@ -19,7 +19,6 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
-from alphaadj_drake.systems.safety_geometry import barrier_values
 
 
 class QpStatus(enum.IntEnum):
@@ -31,11 +30,10 @@ class QpStatus(enum.IntEnum):
 
 def cbf_constraints(p, centers, velocities, radii_sum, alpha):
     """Rows of A u >= b: A_j = 2 (p - c_j)^T, b_j = -alpha h_j + 2 (p - c_j)^T c_dot_j."""
-    p = np.asarray(p[:2], float)
-    d = p - np.asarray(centers, float).reshape(-1, 2)
+    d = np.asarray(p[:2], float) - np.asarray(centers, float).reshape(-1, 2)
     A = 2.0 * d
-    h = barrier_values(p, centers, radii_sum)
-    b = -alpha * h + np.einsum("ij,ij->i", A, np.asarray(velocities, float).reshape(-1, 2))
+    h = (d * d).sum(axis=1) - np.asarray(radii_sum, float) ** 2
+    b = (A * np.asarray(velocities, float).reshape(-1, 2)).sum(axis=1) - alpha * h
     return A, b
 
 
@@ -73,13 +71,14 @@ class CbfQp:
         self.prog.AddLorentzConeConstraint(A_cone, np.array([self.v_max, 0.0, 0.0]), self.u)
         self._solver = ClarabelSolver()
         self._eye = np.eye(2)
+        self._no_upper = np.full(num_obstacles, np.inf)
 
     def solve(self, u_nom, A, b):
         """(u, status). A u >= b; A has one row per obstacle."""
         self._cost.evaluator().UpdateCoefficients(self._eye, -np.asarray(u_nom, float), 0.0,
                                                   is_convex=True)
         if self._cbf is not None:
-            self._cbf.evaluator().UpdateCoefficients(A, b, np.full(len(b), np.inf))
+            self._cbf.evaluator().UpdateCoefficients(A, b, self._no_upper)
         result = self._solver.Solve(self.prog)
         if not result.is_success():
             return None, QpStatus.FALLBACK_BRAKE
@@ -91,17 +90,15 @@ class CbfQp:
 
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     """The safe velocity and its status; never NaN."""
-    p = np.asarray(p, float)
-    # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
-    total = float(p.sum() + np.sum(u_nom) + np.sum(centers) + np.sum(velocities)) + alpha
-    if not math.isfinite(total):
-        return np.zeros(2), QpStatus.BAD_INPUT
     A, b = cbf_constraints(p, centers, velocities, radii_sum, max(0.0, alpha))
+    # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
+    if not math.isfinite(float(b.sum() + A.sum()) + u_nom[0] + u_nom[1] + alpha):
+        return np.zeros(2), QpStatus.BAD_INPUT
     u, status = qp.solve(u_nom, A, b)
     if u is None:
         u, status = fallback_velocity(p, centers, A, b, qp.v_max)
     # Clarabel's tolerance can put ||u|| a hair above v_max.
-    speed = float(np.hypot(u[0], u[1]))
+    speed = math.hypot(u[0], u[1])
     if speed > qp.v_max:
         u = u * (qp.v_max / speed)
     return u, status
