@@ -5,6 +5,7 @@ import pytest
 from qp_reference import exact_cbf_qp
 
 from alphaadj_drake.systems.cbf_qp_controller import (
+    RELAXED_SLACK_WEIGHT,
     CbfQp,
     CbfQpController,
     QpStatus,
@@ -134,3 +135,29 @@ def test_leaf_system_ports_and_status():
     sys.GetInputPort("alpha_final").FixValue(ctx, [float("nan")])
     assert sys.GetOutputPort("qp_status").Eval(ctx)[0] == QpStatus.BAD_INPUT
     assert np.all(np.isfinite(sys.GetOutputPort("u_safe").Eval(ctx)))
+
+
+def test_infeasible_fallback_minimises_the_violation_of_all_barriers():
+    # A fast obstacle (0.8 m/s > v_max) closes from behind; a static one stands ahead. Fleeing
+    # straight ahead (the old heuristic) would drive into the static one; the relaxed QP weighs
+    # both barriers, and its answer is the best point of the disk (checked on a fine grid).
+    qp = CbfQp(2, V_MAX)
+    p, u_nom = np.zeros(2), np.array([0.5, 0.0])
+    c = np.array([[-0.95, 0.0], [1.0, 0.02]])
+    v = np.array([[0.8, 0.0], [0.0, 0.0]])
+    r = np.array([0.8, 0.8])
+    u, status = solve_cbf_qp(qp, p, u_nom, c, v, r, 1.0)
+    assert status == QpStatus.FALLBACK_ESCAPE
+    A, b = cbf_constraints(p, c, v, r, 1.0)
+    norms = np.linalg.norm(A, axis=1)
+
+    def cost(w):
+        slack = np.maximum(0.0, (b - A @ w) / norms)
+        return 0.5 * np.sum((w - u_nom) ** 2) + 0.5 * RELAXED_SLACK_WEIGHT * np.sum(slack ** 2)
+
+    grid = [np.array([x, y]) for x in np.linspace(-0.5, 0.5, 201)
+            for y in np.linspace(-0.5, 0.5, 201) if x * x + y * y <= V_MAX ** 2]
+    assert cost(u) <= min(cost(w) for w in grid) + 1e-6
+    flee = np.array([V_MAX, 0.0])
+    assert (b[1] - A[1] @ u) < (b[1] - A[1] @ flee), "it violates the static barrier less"
+    assert np.linalg.norm(u) <= V_MAX + 1e-9

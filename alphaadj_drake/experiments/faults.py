@@ -101,6 +101,7 @@ class FaultServer:
         self.killed = threading.Event()
         self._server = None
         self._timer: Optional[threading.Timer] = None
+        self._killer: Optional[threading.Thread] = None
         self._lock = threading.Lock()
         self._stopping: Optional[asyncio.Event] = None   # made on the server's loop
         self._stopping_loop: Optional[asyncio.AbstractEventLoop] = None
@@ -173,7 +174,9 @@ class FaultServer:
         if not self.killed.is_set():
             self.killed.set()
             # From another thread: ServerThread.stop waits on the server's own loop.
-            threading.Thread(target=self._stop_server, name="fault-kill", daemon=True).start()
+            self._killer = threading.Thread(target=self._stop_server, name="fault-kill",
+                                            daemon=True)
+            self._killer.start()
 
     def _stop_server(self) -> None:
         server = self._server
@@ -203,6 +206,8 @@ class FaultServer:
     def stop(self) -> None:
         if self._timer is not None:
             self._timer.cancel()
+        if self._killer is not None:  # a kill in progress finishes the stop
+            self._killer.join(timeout=15.0)
         self._stop_server()
 
     def __enter__(self) -> FaultServer:
@@ -257,7 +262,7 @@ def fault_params(block_timeout_s: float = 2.0) -> AlphaAdjParams:
 
 
 def fault_expectations(fault: str, traj: dict, metrics: dict, server: dict, *,
-                       t_stale: float, query_period_s: float, kill_time_s: Optional[float] = None
+                       t_stale: float, kill_time_s: Optional[float] = None
                        ) -> list:
     """What the safety layer must show under ``fault``: a list of (name, ok, detail)."""
     stale = traj["stale"] == 1.0
@@ -320,7 +325,8 @@ def fault_expectations(fault: str, traj: dict, metrics: dict, server: dict, *,
 
 def run_fault_cell(fault: str, scenario: str, model: RiskModel, *, env: str = "warehouse",
                    latency: str = "modeled", seed: Optional[int] = None,
-                   server: Optional[FaultServer] = None, client_timeout_s: float = 0.5,
+                   server: Optional[FaultServer] = None,
+                   client_timeout_s: Optional[float] = None,
                    block_timeout_s: float = 2.0, kill_after: int = 6,
                    kill_after_s: Optional[float] = None,
                    params: Optional[AlphaAdjParams] = None) -> FaultCell:
@@ -328,11 +334,14 @@ def run_fault_cell(fault: str, scenario: str, model: RiskModel, *, env: str = "w
 
     ``server`` is reused if given (its stats are read as deltas); otherwise one is started
     and stopped here. ``client_timeout_s`` is the HTTP client's bound and must be below
-    ``block_timeout_s`` (how long the modeled block waits for an answer).
+    ``block_timeout_s`` (how long the modeled block waits for an answer); by default 0.5 s,
+    and 0.25 s for 'slow' (any bound under its 5 s delay times out; a shorter one is faster).
     """
     from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
     from alphaadj_drake.models.http_client import HttpRiskModel
 
+    if client_timeout_s is None:
+        client_timeout_s = 0.25 if fault == "slow" else 0.5
     if not client_timeout_s < block_timeout_s:
         raise ValueError(f"client_timeout_s ({client_timeout_s}) must be < block_timeout_s "
                          f"({block_timeout_s}): the block would give up before the client")
@@ -369,8 +378,7 @@ def run_fault_cell(fault: str, scenario: str, model: RiskModel, *, env: str = "w
         vlm_requests=m["vlm_requests"], vlm_valid=m["vlm_valid"], vlm_invalid=m["vlm_invalid"],
         errors=dict(m["vlm_errors"]), server=stats, wall_s=wall, steps=m["steps"])
     cell.checks = fault_expectations(
-        fault, traj, m, stats, t_stale=params.fusion.t_stale,
-        query_period_s=params.query.every_n_steps * CONTROL_DT, kill_time_s=kill_time)
+        fault, traj, m, stats, t_stale=params.fusion.t_stale, kill_time_s=kill_time)
     return cell
 
 
@@ -437,16 +445,26 @@ def load_vision_model() -> tuple[RiskModel, str]:
 
 
 # ---- load / soak ----------------------------------------------------------------------------
+TRANSPORT_ERRORS = ("connection", "timeout", "http_", "bad_response", "client_error", "closed")
+
+
+def is_transport_error(error: Optional[str]) -> bool:
+    """True when the client got no answer from the model (as opposed to a model-level
+    'no estimate', which is an answer)."""
+    return bool(error) and str(error).startswith(TRANSPORT_ERRORS)
+
+
 @dc.dataclass
 class SoakReport:
     clients: int
     seconds: float
     sent: int
-    answered: int               # valid replies
-    failed: int                 # replies that were errors (invalid) — each names its error
-    lost: int                   # sent, never replied (still unanswered at the end)
+    answered: int               # replies from the model (a risk, or its own 'no estimate')
+    valid: int                  # of those, with a valid risk
+    failed: int                 # no answer: connection, timeout, HTTP error, bad reply
+    lost: int                   # sent and never came back at all
     errors: dict
-    latencies_ms: np.ndarray
+    latencies_ms: np.ndarray    # of the answered requests
     wall_s: float
 
     def percentile(self, q: float) -> float:
@@ -455,8 +473,8 @@ class SoakReport:
     def summary(self) -> str:
         rate = self.answered / self.wall_s if self.wall_s > 0 else math.nan
         return (f"clients={self.clients} seconds={self.seconds:g} sent={self.sent} "
-                f"answered={self.answered} failed={self.failed} lost={self.lost} "
-                f"throughput={rate:.1f} req/s p50={self.percentile(50):.1f} ms "
+                f"answered={self.answered} (valid risk {self.valid}) failed={self.failed} "
+                f"lost={self.lost} throughput={rate:.1f} req/s p50={self.percentile(50):.1f} ms "
                 f"p99={self.percentile(99):.1f} ms max={self.percentile(100):.1f} ms "
                 f"errors={self.errors or '{}'}")
 
@@ -466,9 +484,9 @@ def soak(url: str, *, clients: int = 32, seconds: float = 60.0,
          context: str = "Context: h_min=0.500 and current speed v=0.40 m/s.") -> SoakReport:
     """``clients`` threads, each sending one request after another for ``seconds``.
 
-    Every request is sent through one shared :class:`HttpRiskModel`; a request counts as
-    answered when its reply is a valid risk. The generous ``timeout_s`` makes a slow reply
-    count as an answer, not a loss: the point is that nothing is dropped.
+    All go through one shared :class:`HttpRiskModel` (the robot's client). The generous
+    ``timeout_s`` makes a slow reply an answer, not a loss: the point is that the server
+    queues every request and drops none. Every thread is joined before the counts are made.
     """
     from alphaadj_drake.models.http_client import HttpRiskModel
 
@@ -478,7 +496,7 @@ def soak(url: str, *, clients: int = 32, seconds: float = 60.0,
         rng = np.random.default_rng(0)
         frames = [rng.integers(0, 256, (240, 320, 3), dtype=np.uint8) for _ in range(4)]
     lock = threading.Lock()
-    sent = [0]
+    counts = {"sent": 0, "answered": 0, "valid": 0, "failed": 0}
     latencies: list[float] = []
     errors: dict = {}
     deadline = time.monotonic() + seconds
@@ -490,15 +508,19 @@ def soak(url: str, *, clients: int = 32, seconds: float = 60.0,
             q = RiskQuery(image=frames[(k + i) % len(frames)], h_min=0.5, speed=0.4,
                           t_capture=0.0, context=context)
             with lock:
-                sent[0] += 1
+                counts["sent"] += 1
             t0 = time.perf_counter()
             r = client.estimate(q)
             dt = 1e3 * (time.perf_counter() - t0)
             with lock:
-                if r.valid:
-                    latencies.append(dt)
-                else:
+                if r.error:
                     errors[str(r.error)] = errors.get(str(r.error), 0) + 1
+                if is_transport_error(r.error):
+                    counts["failed"] += 1
+                else:
+                    counts["answered"] += 1
+                    counts["valid"] += bool(r.valid)
+                    latencies.append(dt)
             i += 1
 
     started = time.perf_counter()
@@ -509,10 +531,9 @@ def soak(url: str, *, clients: int = 32, seconds: float = 60.0,
         t.join(timeout=seconds + timeout_s + 10.0)
     wall = time.perf_counter() - started
     client.close()
-    answered = len(latencies)
-    failed = sum(errors.values())
-    return SoakReport(clients, seconds, sent[0], answered, failed, sent[0] - answered - failed,
-                      errors, np.asarray(latencies), wall)
+    lost = counts["sent"] - counts["answered"] - counts["failed"]
+    return SoakReport(clients, seconds, counts["sent"], counts["answered"], counts["valid"],
+                      counts["failed"], lost, errors, np.asarray(latencies), wall)
 
 
 @contextlib.contextmanager

@@ -6,6 +6,11 @@
 
 Solved by Clarabel. An infeasible or failed solve, or non-finite inputs, never
 produce NaN: the controller takes the fallback and reports it on ``qp_status``.
+The fallback is the relaxed program, built once beside the first: each
+barrier row, normalised to an approach speed (m/s), gets a slack s_j >= 0
+weighted by RELAXED_SLACK_WEIGHT, so u violates the barriers as little as it
+can, all obstacles at once. A degenerate row (zero distance) or a failed
+relaxed solve brakes.
 """
 
 from __future__ import annotations
@@ -20,11 +25,13 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 
+RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
+
 
 class QpStatus(enum.IntEnum):
     SOLVED = 0
     FALLBACK_BRAKE = 1     # infeasible or failed; u = 0
-    FALLBACK_ESCAPE = 2    # infeasible; u points away from the violated obstacles at v_max
+    FALLBACK_ESCAPE = 2    # infeasible; u minimises the barriers' violation (the relaxed QP)
     BAD_INPUT = 3          # a non-finite input; u = 0
 
 
@@ -35,23 +42,6 @@ def cbf_constraints(p, centers, velocities, radii_sum, alpha):
     h = (d * d).sum(axis=1) - np.asarray(radii_sum, float) ** 2
     b = (A * np.asarray(velocities, float).reshape(-1, 2)).sum(axis=1) - alpha * h
     return A, b
-
-
-def fallback_velocity(p, centers, A, b, v_max):
-    """Brake, or escape at v_max along the summed normals of the constraints u = 0 violates."""
-    violated = b > 0.0
-    if not np.any(violated):
-        return np.zeros(2), QpStatus.FALLBACK_BRAKE
-    normals = np.asarray(p[:2], float) - np.asarray(centers, float).reshape(-1, 2)[violated]
-    lengths = np.linalg.norm(normals, axis=1)
-    ok = lengths > 1e-9
-    if not np.any(ok):
-        return np.zeros(2), QpStatus.FALLBACK_BRAKE
-    e = np.sum(normals[ok] / lengths[ok, None] * b[violated][ok, None], axis=0)
-    norm = float(np.linalg.norm(e))
-    if norm < 1e-12:
-        return np.zeros(2), QpStatus.FALLBACK_BRAKE
-    return e * (v_max / norm), QpStatus.FALLBACK_ESCAPE
 
 
 class CbfQp:
@@ -72,6 +62,24 @@ class CbfQp:
         self._solver = ClarabelSolver()
         self._eye = np.eye(2)
         self._no_upper = np.full(num_obstacles, np.inf)
+        self._build_relaxed(num_obstacles, A_cone)
+
+    def _build_relaxed(self, n: int, A_cone) -> None:
+        self.relaxed = MathematicalProgram()
+        self._ur = self.relaxed.NewContinuousVariables(2, "u")
+        slack = self.relaxed.NewContinuousVariables(n, "s")
+        self._relaxed_vars = np.concatenate([self._ur, slack])
+        self._relaxed_Q = np.diag(np.r_[1.0, 1.0, np.full(n, RELAXED_SLACK_WEIGHT)])
+        self._relaxed_cost = self.relaxed.AddQuadraticCost(
+            self._relaxed_Q, np.zeros(2 + n), self._relaxed_vars, is_convex=True)
+        self._relaxed_rows = None
+        if n > 0:
+            self._relaxed_rows = self.relaxed.AddLinearConstraint(
+                np.hstack([np.zeros((n, 2)), np.eye(n)]), np.full(n, -np.inf), self._no_upper,
+                self._relaxed_vars)
+            self.relaxed.AddBoundingBoxConstraint(0.0, np.inf, slack)
+        self.relaxed.AddLorentzConeConstraint(A_cone, np.array([self.v_max, 0.0, 0.0]), self._ur)
+        self._eye_n = np.eye(n)
 
     def solve(self, u_nom, A, b):
         """(u, status). A u >= b; A has one row per obstacle."""
@@ -87,6 +95,27 @@ class CbfQp:
             return None, QpStatus.FALLBACK_BRAKE
         return u, QpStatus.SOLVED
 
+    def solve_relaxed(self, u_nom, A, b):
+        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (0, FALLBACK_BRAKE)."""
+        norms = np.hypot(A[:, 0], A[:, 1])
+        if np.any((norms < 1e-9) & (b > 0.0)):
+            return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
+        scale = 1.0 / np.maximum(norms, 1e-9)
+        q = np.zeros(len(self._relaxed_vars))
+        q[:2] = -np.asarray(u_nom, float)
+        self._relaxed_cost.evaluator().UpdateCoefficients(self._relaxed_Q, q, 0.0,
+                                                          is_convex=True)
+        if self._relaxed_rows is not None:
+            self._relaxed_rows.evaluator().UpdateCoefficients(
+                np.hstack([A * scale[:, None], self._eye_n]), b * scale, self._no_upper)
+        result = self._solver.Solve(self.relaxed)
+        if not result.is_success():
+            return np.zeros(2), QpStatus.FALLBACK_BRAKE
+        u = result.GetSolution(self._ur)
+        if not math.isfinite(u[0] + u[1]):
+            return np.zeros(2), QpStatus.FALLBACK_BRAKE
+        return u, QpStatus.FALLBACK_ESCAPE
+
 
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     """The safe velocity and its status; never NaN."""
@@ -96,7 +125,7 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
         return np.zeros(2), QpStatus.BAD_INPUT
     u, status = qp.solve(u_nom, A, b)
     if u is None:
-        u, status = fallback_velocity(p, centers, A, b, qp.v_max)
+        u, status = qp.solve_relaxed(u_nom, A, b)
     # Clarabel's tolerance can put ||u|| a hair above v_max.
     speed = math.hypot(u[0], u[1])
     if speed > qp.v_max:

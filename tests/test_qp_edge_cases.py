@@ -1,0 +1,124 @@
+"""CBF-QP edge cases through the built diagram (tests/test_cbf_qp.py covers the pure functions).
+
+Start inside the padded radius, two obstacles closing from both sides, zero distance and
+non-finite states: the command is never NaN, and every fallback is logged in the
+trajectory's ``qp_status`` and counted in ``qp_failures``.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from alphaadj_drake.diagrams.navigation import build_navigation_diagram
+from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+from alphaadj_drake.models.oracle import OracleRiskModel
+from alphaadj_drake.params import AlphaAdjParams
+from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario
+from alphaadj_drake.systems.cbf_qp_controller import QpStatus
+
+R_ROBOT, PAD = 0.30, 0.10
+
+
+def finite_commands(traj):
+    return all(np.all(np.isfinite(traj[k])) for k in ("u_safe_x", "u_safe_y", "v_cmd",
+                                                      "omega_cmd"))
+
+
+HEADING_DRIVES_IN = (
+    "finding: the default 'heading' unicycle conversion drives forward (v = |u| cos err > 0) "
+    "while it turns toward a u_safe that points away, so from inside the padding the robot "
+    "arcs into the obstacle; 'lookahead' backs out. See the report.")
+
+
+@pytest.mark.parametrize("mode", [
+    pytest.param("heading", marks=pytest.mark.xfail(strict=True, reason=HEADING_DRIVES_IN)),
+    "lookahead"])
+def test_start_inside_the_padded_radius_backs_out_without_nan(mode):
+    # Clearance 0.05 m at the start, inside the 0.10 m padding: h < 0 from step 0.
+    ob = Obstacle(name="close", center=[0.65, 0.03], radius=0.30)
+    scenario = Scenario(name="inside-padding", start=[0.0, 0.0, 0.0], goal=[5.0, 0.0],
+                        obstacles=[ob], max_steps=900)
+    params = AlphaAdjParams()
+    params.unicycle.mode = mode
+    r = run_rollout(RolloutConfig(scenario=scenario, randomize=False, params=params),
+                    risk_model=OracleRiskModel())
+    t = r.trajectory
+    assert t["h_min"][0] < 0.0 and t["margin_m"][0] < 0.0
+    assert finite_commands(t)
+    assert set(np.unique(t["qp_status"])) <= {float(s) for s in QpStatus}
+    assert r.metrics["qp_failures"] == int(np.sum(t["qp_status"] != QpStatus.SOLVED))
+    assert np.min(t["clearance_m"]) > 0.0, "drove into the obstacle"
+    assert np.any(t["h_min"] >= 0.0), "never left the padded radius"
+    assert r.metrics["outcome"] == "goal"
+
+
+def squeeze(speed=0.8, x_offset=0.02):
+    """Two cylinders closing on the robot from +y and -y, faster than it can leave."""
+    obs = [Obstacle(name="left", center=[x_offset, 1.6], radius=0.4,
+                    motion=Linear(velocity=[0.0, -speed])),
+           Obstacle(name="right", center=[x_offset, -1.6], radius=0.4,
+                    motion=Linear(velocity=[0.0, speed]))]
+    return Scenario(name="squeeze", start=[0.0, 0.0, 0.0], goal=[6.0, 0.0], obstacles=obs,
+                    max_steps=600)
+
+
+@pytest.mark.parametrize("method", ["alphaadj", "fixed_min"])
+def test_obstacles_closing_from_both_sides_take_a_logged_fallback_never_nan(method):
+    r = run_rollout(RolloutConfig(scenario=squeeze(), method=method, randomize=False),
+                    risk_model=OracleRiskModel())
+    t, m = r.trajectory, r.metrics
+    assert finite_commands(t)
+    status = t["qp_status"]
+    fallback = np.isin(status, [QpStatus.FALLBACK_BRAKE, QpStatus.FALLBACK_ESCAPE])
+    assert fallback.any(), "the squeeze makes the QP infeasible"
+    assert m["qp_failures"] == int(np.sum(status != QpStatus.SOLVED)) >= int(fallback.sum())
+    # An escape fallback drives at v_max along the summed normals (here: out along +-x).
+    escape = status == QpStatus.FALLBACK_ESCAPE
+    if escape.any():
+        speed = np.hypot(t["u_safe_x"], t["u_safe_y"])[escape]
+        np.testing.assert_allclose(speed, AlphaAdjParams().cbf.v_max, rtol=1e-6)
+    # The fallback starts before contact: it is what the robot did while being squeezed.
+    first = int(np.argmax(fallback))
+    assert t["clearance_m"][first] > 0.0
+
+
+def built(scenario):
+    handles = build_navigation_diagram(scenario, "alphaadj", OracleRiskModel(), AlphaAdjParams())
+    context = handles.diagram.CreateDefaultContext()
+    return handles, context
+
+
+def read(handles, context):
+    u = handles.output("u_safe").Eval(context)
+    status = handles.output("qp_status").Eval(context)[0]
+    command = handles.output("command").Eval(context)
+    return np.array(u), QpStatus(int(status)), np.array(command)
+
+
+def one_obstacle(center=(3.0, 0.0)):
+    return Scenario(name="one", start=[0.0, 0.0, 0.0], goal=[6.0, 0.0],
+                    obstacles=[Obstacle(name="o", center=list(center), radius=0.4)])
+
+
+def test_zero_distance_in_the_diagram_brakes():
+    handles, context = built(one_obstacle())
+    robot_context = handles.robot.GetMyMutableContextFromRoot(context)
+    handles.robot.set_pose(robot_context, [3.0, 0.0, 0.0])   # on the obstacle's centre
+    u, status, command = read(handles, context)
+    assert status == QpStatus.FALLBACK_BRAKE
+    np.testing.assert_array_equal(u, [0.0, 0.0])
+    assert np.all(np.isfinite(command))
+
+
+@pytest.mark.parametrize("pose", [[math.nan, 0.0, 0.0], [0.0, math.inf, 0.0],
+                                  [1.0, 0.0, math.nan], [-math.inf, math.nan, math.inf]])
+def test_non_finite_robot_state_in_the_diagram_is_bad_input_and_a_stop(pose):
+    handles, context = built(one_obstacle())
+    handles.robot.set_pose(handles.robot.GetMyMutableContextFromRoot(context), pose)
+    u, status, command = read(handles, context)
+    assert np.all(np.isfinite(u))
+    np.testing.assert_array_equal(command, [0.0, 0.0])   # the unicycle stops on NaN
+    if not np.all(np.isfinite(pose[:2])):                 # the QP reads the position only
+        assert status == QpStatus.BAD_INPUT
+        np.testing.assert_array_equal(u, [0.0, 0.0])
