@@ -205,6 +205,40 @@ def _check_length(request: web.Request, state: ServiceState) -> None:
                            f"{state.max_body_bytes} bytes")
 
 
+def _payload_error(e: Exception) -> RequestError:
+    return RequestError(400, "bad_body", f"the body does not decode ({e}): send it uncompressed "
+                        "or with a Content-Encoding (gzip, deflate) that matches it",
+                        "Content-Encoding")
+
+
+async def _read_body(request: web.Request) -> bytes:
+    """The body bytes; a 400 for one its Content-Encoding does not decode (413 stays 413)."""
+    try:
+        return await request.read()
+    except web.RequestPayloadError as e:
+        raise _payload_error(e) from e
+
+
+async def _read_form(request: web.Request):
+    """The multipart form; 400s naming the fix for a bad boundary, body or text part."""
+    try:
+        return await request.post()
+    except web.RequestPayloadError as e:
+        raise _payload_error(e) from e
+    except (UnicodeDecodeError, LookupError) as e:  # a text part (no filename) in a bad charset
+        if isinstance(e, UnicodeDecodeError) and bytes(e.object).startswith(PNG_SIGNATURE):
+            raise RequestError(400, "bad_field", "multipart 'image' came as a text part (no "
+                               "filename): send it as a file part, e.g. filename=\"frame.png\" "
+                               "and Content-Type: image/png", "image") from e
+        raise RequestError(400, "bad_field", f"a multipart text part (one without a filename) "
+                           f"is not valid text ({e}): send 'context' as UTF-8 text and 'image' "
+                           "as a file part with a filename", "context") from e
+    except ValueError as e:  # missing/unknown boundary, unnamed or nested parts
+        raise RequestError(400, "bad_multipart", f"the multipart body does not parse ({e}): send "
+                           "Content-Type: multipart/form-data; boundary=B and parts delimited by "
+                           "--B, each with a Content-Disposition name", "Content-Type") from e
+
+
 def _form_text(value):
     if isinstance(value, web.FileField):
         return value.file.read().decode("utf-8", "replace")
@@ -217,7 +251,7 @@ async def _read_risk_request(request: web.Request):
     """(png bytes, context, {h_min, speed} as sent) from a raw PNG body or a multipart form."""
     ctype = request.content_type
     if ctype == "multipart/form-data":
-        form = await request.post()
+        form = await _read_form(request)
         image = form.get("image")
         if image is None:
             raise RequestError(400, "missing_field", "multipart field 'image' is missing", "image")
@@ -228,7 +262,7 @@ async def _read_risk_request(request: web.Request):
         numbers = {f: _form_text(form[f]) for f in NUMBER_FIELDS if f in form}
         return data, _form_text(form.get("context")), numbers
     if ctype in RAW_IMAGE_TYPES:
-        data = await request.read()
+        data = await _read_body(request)
         context = request.headers.get(CONTEXT_HEADER, request.query.get("context"))
         numbers = {}
         for field, header in NUMBER_FIELDS.items():
@@ -280,7 +314,7 @@ async def handle_models(request: web.Request) -> web.Response:
 def _chat_inputs(body) -> tuple[bytes, str]:
     """(png bytes, context) from an OpenAI chat-completions request body."""
     if not isinstance(body, dict):
-        raise RequestError(400, "bad_request", "the body must be a JSON object")
+        raise RequestError(400, "bad_request", "the body must be a JSON object", "body")
     if body.get("stream"):
         raise RequestError(400, "unsupported", "stream=true is not supported", "stream")
     messages = body.get("messages")
@@ -333,11 +367,15 @@ async def handle_chat(request: web.Request) -> web.Response:
         raise RequestError(415, "unsupported_media_type",
                            f"Content-Type {request.content_type!r}: send application/json",
                            "Content-Type")
-    raw_body = await request.read()
+    raw_body = await _read_body(request)
     try:
         body = json.loads(raw_body)
     except (ValueError, UnicodeDecodeError) as e:
-        raise RequestError(400, "invalid_json", f"the body is not valid JSON: {e}") from e
+        raise RequestError(400, "invalid_json", f"the body is not valid JSON: {e}",
+                           "body") from e
+    except RecursionError as e:
+        raise RequestError(400, "invalid_json", "the JSON body is nested too deeply: send the "
+                           "chat-completions shape ({'messages': [...]})", "body") from e
     data, context = _chat_inputs(body)
     context = _check_context(context, state.max_context_chars, "messages.content")
     t1 = time.perf_counter()

@@ -1,0 +1,336 @@
+"""Fuzzing the risk service with hypothesis: 2100 generated requests on loopback.
+
+Random bytes, truncated and corrupted PNGs, PNG headers with huge dimensions, multipart forms
+with missing or wrong fields, OpenAI chat bodies with wrong types and missing fields, bad JSON,
+odd headers, methods and paths. The server runs a fast stand-in model (mean brightness), so
+the fuzzing exercises the service, not a network. Every reply must be JSON with status 200 (a
+valid request) or 4xx/5xx (with an ``error`` object), and ``/health`` must answer afterwards.
+"""
+
+import base64
+import collections
+import http.client
+import io
+import json
+import struct
+import urllib.parse
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from alphaadj_drake.models.base import RiskModel, RiskResult
+from alphaadj_drake.models.server import ServerThread, make_app
+
+QUOTAS = {"bytes": 400, "png": 300, "dims": 250, "multipart": 250, "chat": 400, "json": 250,
+          "odd": 250}
+MAX_BODY = 256 * 1024
+MAX_PIXELS = 1024 * 1024
+REPLIES = collections.Counter()   # status -> count, over the module
+
+
+class MeanBrightness(RiskModel):
+    """A fast stand-in: risk = mean pixel value / 255."""
+
+    name = "mean-brightness"
+
+    def estimate(self, query):
+        return RiskResult.ok(float(np.mean(query.image)) / 255.0, raw="mean")
+
+
+@pytest.fixture(scope="module")
+def server():
+    s = ServerThread(make_app(MeanBrightness(), max_body_bytes=MAX_BODY,
+                              max_image_pixels=MAX_PIXELS)).start()
+    yield s
+    s.stop()
+
+
+def send(server, method, path, body=None, headers=None):
+    """(status, content type, body bytes) over a fresh connection."""
+    conn = http.client.HTTPConnection(server.host, server.port, timeout=30)
+    try:
+        conn.request(method, path, body=body, headers=headers or {})
+        resp = conn.getresponse()
+        return resp.status, resp.getheader("Content-Type", ""), resp.read()
+    finally:
+        conn.close()
+
+
+def check_reply(status, ctype, data):
+    """The invariant: JSON, and 200 or an error status with an error object."""
+    REPLIES[status] += 1
+    assert ctype.startswith("application/json"), (status, ctype, data[:200])
+    body = json.loads(data)
+    assert status == 200 or 400 <= status < 600, status
+    if status == 200:
+        assert isinstance(body, dict)
+    else:
+        assert isinstance(body["error"]["message"], str) and body["error"]["message"]
+
+
+def health_still_answers(server):
+    status, ctype, data = send(server, "GET", "/health")
+    assert status == 200 and json.loads(data)["status"] == "ok"
+    assert server._thread.is_alive()
+
+
+def png(width=16, height=12, seed=0) -> bytes:
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    buf = io.BytesIO()
+    Image.fromarray(rng.integers(0, 256, (height, width, 3), dtype=np.uint8)).save(buf, "PNG")
+    return buf.getvalue()
+
+
+def png_header(width: int, height: int, tail: bytes = b"") -> bytes:
+    """A PNG signature and an IHDR chunk claiming width x height, then ``tail``."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunk = struct.pack(">I", len(ihdr)) + b"IHDR" + ihdr
+    chunk += struct.pack(">I", zlib.crc32(b"IHDR" + ihdr) & 0xFFFFFFFF)
+    return b"\x89PNG\r\n\x1a\n" + chunk + tail
+
+
+FUZZ = dict(deadline=None, derandomize=True, database=None,
+            suppress_health_check=list(HealthCheck))
+CONTEXT = "Context: h_min=0.500 and current speed v=0.40 m/s."
+CTYPES = ["image/png", "application/octet-stream", "application/json", "text/plain",
+          "multipart/form-data", "multipart/form-data; boundary=", "image/png; charset=utf-8",
+          "IMAGE/PNG", "", "application/x-www-form-urlencoded", "image/jpeg"]
+header_text = st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=200)
+contexts = st.one_of(st.none(), st.just(CONTEXT), header_text)
+
+
+def risk_headers(ctype, context):
+    headers = {"Content-Type": ctype} if ctype else {}
+    if context is not None:
+        headers["X-Risk-Context"] = context
+    return headers
+
+
+def run_batch(name, server, strategy, one):
+    """Send QUOTAS[name] generated requests through ``one``; then /health must answer."""
+    count = [0]
+
+    @settings(max_examples=QUOTAS[name], **FUZZ)
+    @given(strategy)
+    def fuzz(case):
+        count[0] += 1
+        check_reply(*one(case))
+
+    fuzz()
+    health_still_answers(server)
+    assert count[0] == QUOTAS[name]
+    print(f"fuzz[{name}]: {count[0]} requests; replies so far {dict(sorted(REPLIES.items()))}")
+
+
+def test_quotas_reach_2000_requests():
+    assert sum(QUOTAS.values()) >= 2000
+
+
+def test_random_bytes(server):
+    cases = st.tuples(st.binary(max_size=3000), st.sampled_from(CTYPES), contexts)
+    run_batch("bytes", server, cases, lambda c: send(
+        server, "POST", "/risk", c[0], risk_headers(c[1], c[2])))
+
+
+def test_truncated_and_corrupted_pngs(server):
+    def mangle(case):
+        seed, cut, flips = case
+        data = bytearray(png(seed=seed))
+        for pos, value in flips:
+            data[pos % len(data)] = value
+        data = bytes(data[: max(1, int(cut * len(data)))])
+        return send(server, "POST", "/risk", data, risk_headers("image/png", CONTEXT))
+
+    cases = st.tuples(st.integers(0, 50), st.floats(0.0, 1.0),
+                      st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=4))
+    run_batch("png", server, cases, mangle)
+
+
+def test_huge_and_odd_dimensions(server):
+    def claim(case):
+        w, h, tail = case
+        return send(server, "POST", "/risk", png_header(w, h, tail),
+                    risk_headers("image/png", CONTEXT))
+
+    dims = st.one_of(st.integers(0, 64), st.integers(1000, 5000), st.integers(2**16, 2**31 - 1))
+    run_batch("dims", server, st.tuples(dims, dims, st.binary(max_size=64)), claim)
+
+
+def multipart_body(fields):
+    boundary = "fuzzboundary7e3"
+    out = io.BytesIO()
+    for name, filename, data, ctype in fields:
+        disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+        out.write(f"--{boundary}\r\nContent-Disposition: {disp}\r\n".encode())
+        if ctype:
+            out.write(f"Content-Type: {ctype}\r\n".encode())
+        out.write(b"\r\n" + data + b"\r\n")
+    out.write(f"--{boundary}--\r\n".encode())
+    return out.getvalue(), {"Content-Type": f"multipart/form-data; boundary={boundary}"}
+
+
+def test_multipart_with_missing_and_wrong_fields(server):
+    payloads = st.one_of(st.binary(max_size=300), st.just(png()), st.just(b""),
+                         st.just(CONTEXT.encode()), st.just("é \u2603".encode()))
+    field = st.tuples(st.sampled_from(["image", "context", "img", "ctx", ""]),
+                      st.sampled_from([None, "frame.png", "a\"b"]), payloads,
+                      st.sampled_from([None, "image/png", "text/plain"]))
+
+    def post(fields):
+        body, headers = multipart_body(fields)
+        return send(server, "POST", "/risk", body, headers)
+
+    run_batch("multipart", server, st.lists(field, max_size=4), post)
+
+
+def data_url(raw: bytes, b64=True, scheme="data:image/png;base64,"):
+    return scheme + (base64.b64encode(raw).decode() if b64 else raw.decode("latin-1"))
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=False)
+    | st.text(max_size=20),
+    lambda children: st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=8),
+                                                                    children, max_size=3),
+    max_leaves=8)
+image_urls = st.one_of(
+    st.just(data_url(png())), st.binary(max_size=200).map(data_url),
+    st.just("http://example.invalid/x.png"), st.just("data:image/png,notbase64"),
+    st.just("data:image/png;base64,@@@@"), json_values)
+parts = st.one_of(
+    st.fixed_dictionaries({"type": st.just("image_url"),
+                           "image_url": st.one_of(st.fixed_dictionaries({"url": image_urls}),
+                                                  image_urls)}),
+    st.fixed_dictionaries({"type": st.just("text"), "text": st.one_of(st.just(CONTEXT),
+                                                                      json_values)}),
+    json_values)
+messages = st.one_of(
+    st.lists(st.fixed_dictionaries({"role": st.sampled_from(["user", "system", "assistant", 3]),
+                                    "content": st.one_of(st.lists(parts, max_size=3),
+                                                         json_values)}), max_size=3),
+    json_values)
+chat_bodies = st.fixed_dictionaries(
+    {}, optional={"model": json_values, "messages": messages, "stream": json_values,
+                  "max_tokens": json_values, "temperature": json_values})
+
+
+def test_chat_bodies_with_wrong_types_and_missing_fields(server):
+    run_batch("chat", server, chat_bodies, lambda body: send(
+        server, "POST", "/v1/chat/completions", json.dumps(body).encode(),
+        {"Content-Type": "application/json"}))
+
+
+def test_bad_json_for_chat(server):
+    good = json.dumps({"messages": [{"role": "user", "content": [
+        {"type": "image_url", "image_url": {"url": data_url(png())}},
+        {"type": "text", "text": CONTEXT}]}]})
+    texts = st.one_of(
+        st.binary(max_size=500),
+        st.integers(1, len(good) - 1).map(lambda n: good[:n].encode()),   # truncated
+        st.integers(1, 5000).map(lambda n: ("[" * n + "]" * n).encode()),  # deep nesting
+        st.integers(1, 5000).map(lambda n: ('{"a":' * n + "1" + "}" * n).encode()),
+        st.text(max_size=200).map(lambda t: t.encode("utf-8", "surrogatepass")),
+        st.sampled_from([b"NaN", b"{\"messages\": NaN}", b"\xff\xfe{}", b"", b"null"]))
+    run_batch("json", server, st.tuples(texts, st.sampled_from(
+        ["application/json", "application/json; charset=latin-1", "text/json"])),
+        lambda c: send(server, "POST", "/v1/chat/completions", c[0], {"Content-Type": c[1]}))
+
+
+def test_odd_headers_methods_and_paths(server):
+    names = st.text(st.sampled_from("abcdefghijklmnopqrstuvwxyz-XY0123"), min_size=1,
+                    max_size=20).filter(lambda n: n.lower() not in (
+                        "content-length", "transfer-encoding", "host", "connection",
+                        "expect", "upgrade"))
+    headers = st.dictionaries(names, header_text, max_size=4)
+    known = st.sampled_from([
+        {"Content-Encoding": "gzip"}, {"Content-Encoding": "deflate"}, {"Accept": "text/html"},
+        {"X-Risk-Context": "x" * 9000}, {"Content-Type": "multipart/form-data; boundary=zz"},
+        {"Content-Type": "image/png", "X-Risk-Context": ""}, {}])
+    paths = st.one_of(st.sampled_from(["/risk", "/health", "/v1/chat/completions",
+                                       "/v1/models", "/", "/risk/", "/RISK", "/v1"]),
+                      st.text(max_size=30).map(lambda t: "/" + urllib.parse.quote(t)))
+    methods = st.sampled_from(["GET", "POST", "PUT", "DELETE", "PATCH", "OPTIONS"])
+    bodies = st.one_of(st.none(), st.binary(max_size=200), st.just(png()))
+    cases = st.tuples(methods, paths, bodies, headers, known)
+
+    def one(c):
+        method, path, body, extra, special = c
+        return send(server, method, path, body, {**extra, **special})
+
+    run_batch("odd", server, cases, one)
+
+
+def raw_exchange(server, data: bytes) -> bytes:
+    import socket
+
+    with socket.create_connection((server.host, server.port), timeout=10) as sock:
+        sock.sendall(data)
+        return sock.recv(4096)
+
+
+@pytest.mark.parametrize("request_bytes", [
+    b"GARBAGE\r\n\r\n",
+    b"\x00\x01\x02\xff\r\n\r\n",
+    b"POST /risk HTTP/1.1\r\nHost: x\r\nContent-Length: abc\r\n\r\n",
+    b"POST /risk HTTP/1.1\r\nHost: x\r\nContent-Encoding: br\r\nContent-Length: 1\r\n\r\nx",
+    b"POST /risk HTTP/1.1\r\nHost: x\r\nX-Risk-Context: " + b"x" * 40000 + b"\r\n\r\n",
+])
+def test_malformed_http_is_rejected_before_the_app_and_the_server_stays_up(server, request_bytes):
+    # aiohttp's HTTP parser answers these itself, with a text/plain 400: they never reach
+    # the application, so they cannot get its JSON error body (a documented exception).
+    reply = raw_exchange(server, request_bytes)
+    assert reply.startswith(b"HTTP/1.") and b" 400 " in reply.split(b"\r\n", 1)[0]
+    health_still_answers(server)
+
+
+def _png_as_text_field():
+    return multipart_body([("image", None, png(), None), ("context", None, CONTEXT.encode(), None)])
+
+
+@pytest.mark.parametrize("path,body,headers", [
+    pytest.param("/v1/chat/completions", b"not gzip",
+                 {"Content-Encoding": "gzip", "Content-Type": "application/json"},
+                 id="undecodable-gzip-body"),
+    pytest.param("/v1/chat/completions", b"[" * 5000 + b"]" * 5000,
+                 {"Content-Type": "application/json"}, id="deeply-nested-json"),
+    pytest.param("/risk", b"--x\r\n", {"Content-Type": "multipart/form-data"},
+                 id="multipart-without-boundary"),
+    pytest.param("/risk", b"no boundary here", {"Content-Type": "multipart/form-data; boundary=b"},
+                 id="multipart-garbage-body"),
+    pytest.param("/risk", *_png_as_text_field(), id="multipart-png-without-filename"),
+    pytest.param("/risk", *multipart_body([("image", "f.png", png(), "image/png"),
+                                           ("context", None, b"\xff\xfe ctx", None)]),
+                 id="multipart-context-not-utf8"),
+    pytest.param("/risk", *multipart_body([("image", "f.png", png(), "image/png"),
+                                           ("context", None, b"ctx", "text/plain; charset=nope")]),
+                 id="multipart-unknown-charset"),
+    pytest.param("/risk", b"not gzip", {"Content-Encoding": "gzip", "Content-Type": "image/png",
+                                        "X-Risk-Context": CONTEXT}, id="undecodable-gzip-png"),
+])
+def test_client_mistakes_are_4xx_not_5xx(server, path, body, headers):
+    status, ctype, data = send(server, "POST", path, body, headers)
+    check_reply(status, ctype, data)
+    error = json.loads(data)["error"]
+    assert 400 <= status < 500 and error["type"] == "invalid_request_error", error
+    assert error["param"], error  # names the field to fix
+    health_still_answers(server)
+
+
+def test_fuzzing_never_got_a_server_error(server):
+    # The stand-in model never fails, so any 5xx over the module is a server bug.
+    if sum(REPLIES.values()) < 2000:
+        pytest.skip("needs the module's fuzz tests to run first (>= 2000 requests)")
+    assert not {s for s in REPLIES if s >= 500}, dict(REPLIES)
+
+
+def test_decoded_png_is_a_writable_array():
+    from alphaadj_drake.models.server import decode_png
+
+    image = decode_png(png(width=5, height=4))
+    assert image.shape == (4, 5, 3) and image.dtype == np.uint8
+    assert image.flags.writeable
