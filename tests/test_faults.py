@@ -49,13 +49,14 @@ def fault_server(vision_model):
 
 
 # A finding, not hidden: in 'dynamic' (two cylinders sweeping y at up to 1.27 m/s, 2.5x the
-# robot's v_max) the robot collides under every fault: the hard cap lets it close in on the
-# sweep, then the QP is infeasible and the escape fallback cannot outrun the obstacle (2 of 8
-# seeds collide even with a healthy model). Strict: the mark fails once the cell is safe.
-KNOWN_COLLISIONS = {"dynamic"}
+# robot's v_max) the robot collides whenever the estimator is gone and only the hard cap acts:
+# it closes in on the sweep, the QP turns infeasible and even the least-violation fallback
+# cannot outrun the obstacle. With outliers (answers still arriving) the cell is safe since the
+# relaxed-QP fallback. Strict: a mark fails once its cell is safe.
+KNOWN_COLLISIONS = {(fault, "dynamic") for fault in FAULTS if fault != "outliers"}
 KNOWN_COLLISION_REASON = (
-    "dynamic scenario: obstacle sweeping y at 1.27 m/s > v_max; the QP turns infeasible and "
-    "the escape fallback cannot outrun it; see the report")
+    "dynamic scenario under a dead estimator: obstacle sweeping y at 1.27 m/s > v_max; the QP "
+    "turns infeasible and the fallback cannot outrun it; see the report")
 
 
 @pytest.fixture(scope="module")
@@ -89,10 +90,9 @@ def test_fault_cell_goes_stale_and_falls_back_to_the_hard_cap(fault, scenario, c
     assert all(ok for _, ok, _ in fallback), cell.failures()
 
 
-@pytest.mark.parametrize("scenario", [
-    pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=KNOWN_COLLISION_REASON))
-    if s in KNOWN_COLLISIONS else s for s in BUILTIN_SCENARIOS])
-@pytest.mark.parametrize("fault", list(FAULTS))
+@pytest.mark.parametrize("fault,scenario", [
+    pytest.param(f, s, marks=pytest.mark.xfail(strict=True, reason=KNOWN_COLLISION_REASON))
+    if (f, s) in KNOWN_COLLISIONS else (f, s) for f in FAULTS for s in BUILTIN_SCENARIOS])
 def test_fault_cell_finishes_without_collision(fault, scenario, cells):
     cell = cells(fault, scenario)
     assert cell.outcome in ("goal", "timeout"), cell.failures()
