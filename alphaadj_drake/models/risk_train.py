@@ -1,0 +1,351 @@
+"""Train and evaluate the embedded risk model on frames from :mod:`risk_data`.
+
+``train`` is seeded: the same data, seed and thread count give the same
+weights. It holds out a fraction of the training folder's scenes for model
+selection, and can score a second folder made with another seed (scenes that
+training never saw) and the paper's 8 (scenario, environment) pairs; all of
+it goes into the model card written next to the weights.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.stats import spearmanr
+
+from alphaadj_drake.models import embedded as emb
+from alphaadj_drake.models.oracle import FADE
+from alphaadj_drake.models.risk_data import (
+    LABEL_DEFINITION,
+    load_risk_data,
+    paper_pair_frames,
+    read_metadata,
+)
+from alphaadj_drake.params import CameraParams
+from alphaadj_drake.scenarios.schema import BUILTIN_SCENARIOS, ENVIRONMENTS
+
+EVAL_BATCH = 256
+POSITIVE = 1e-4            # a label above this counts as "some hazard" for the gate
+
+
+def _downsample(images: np.ndarray) -> np.ndarray:
+    return emb.preprocess_images(images).numpy()
+
+
+def load_training_arrays(data_dir) -> dict:
+    """A risk data folder as model-ready tensors: x (N,3,h,w) uint8, ctx (N,3), y (N,), scene, env."""
+    d = load_risk_data(data_dir, transform_images=_downsample)
+    return {"x": torch.from_numpy(d["images"]),
+            "ctx": emb.context_features(d["h_min"], d["speed"]),
+            "y": torch.from_numpy(d["risk"].astype(np.float32)),
+            "scene": d["scene"], "env": d["env"], "metadata": d["metadata"]}
+
+
+def metrics(pred: np.ndarray, label: np.ndarray) -> dict:
+    """MAE and Spearman rho (NaN when either side is constant)."""
+    pred, label = np.asarray(pred, float), np.asarray(label, float)
+    if not len(pred):
+        return {"n": 0, "mae": math.nan, "spearman": math.nan}
+    constant = np.ptp(pred) == 0 or np.ptp(label) == 0
+    rho = math.nan if constant else float(spearmanr(pred, label).statistic)
+    return {"n": int(len(pred)), "mae": float(np.mean(np.abs(pred - label))), "spearman": rho}
+
+
+def predict(net: emb.RiskNet, x: torch.Tensor, ctx: torch.Tensor) -> np.ndarray:
+    net.eval()
+    out = []
+    with torch.inference_mode():
+        for i in range(0, len(x), EVAL_BATCH):
+            out.append(net(x[i:i + EVAL_BATCH], ctx[i:i + EVAL_BATCH]))
+    return torch.cat(out).numpy() if out else np.zeros(0)
+
+
+def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Mirror half the frames left-right (the label is symmetric) and jitter brightness."""
+    flip = torch.rand(len(x), generator=gen) < 0.5
+    x = torch.where(flip[:, None, None, None], x.flip(3), x)
+    gain = 0.85 + 0.3 * torch.rand(len(x), 1, 1, 1, generator=gen)
+    return (x.float() * gain).round_().clamp_(0, 255).to(torch.uint8)
+
+
+def risk_loss(logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """BCE of r = sigmoid(a) sigmoid(b) against the soft label, plus BCE of the gate b against
+    label > POSITIVE."""
+    log_r = F.logsigmoid(logits[:, 0]) + F.logsigmoid(logits[:, 1])
+    log_1mr = torch.log1p(-torch.exp(log_r).clamp(max=1.0 - 1e-6))
+    value = -(y * log_r + (1.0 - y) * log_1mr).mean()
+    gate = F.binary_cross_entropy_with_logits(logits[:, 1], (y > POSITIVE).float())
+    return value + gate
+
+
+def split_by_scene(scene: np.ndarray, val_fraction: float, seed: int):
+    """Train / validation indices with whole scenes on one side."""
+    scenes = np.unique(scene)
+    rng = np.random.default_rng([seed, 0xC0DE])
+    n_val = int(round(val_fraction * len(scenes))) if len(scenes) > 1 else 0
+    val_scenes = set(rng.permutation(scenes)[:n_val].tolist())
+    is_val = np.array([s in val_scenes for s in scene])
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: int = 128,
+          lr: float = 3e-3, weight_decay: float = 1e-4, val_fraction: float = 0.15,
+          heldout_dir=None, paper_pairs: bool = False, threads: int = 2,
+          log: Callable[[str], None] = print) -> dict:
+    """Train on ``data_dir``; write ``out_file`` (.safetensors), a model card (.md) and a .json.
+
+    Returns the summary (history, metrics, files) that also goes into the card.
+    """
+    for name, v, low in (("epochs", epochs, 1), ("batch_size", batch_size, 2), ("threads", threads, 1)):
+        if not isinstance(v, int) or v < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction!r}")
+    out_file = Path(out_file)
+    if out_file.suffix != ".safetensors":
+        raise ValueError(f"out file must end in .safetensors, got {str(out_file)!r}")
+    out_file.parent.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+
+    data = load_training_arrays(data_dir)
+    tr, va = split_by_scene(data["scene"], val_fraction, seed)
+    if len(tr) < batch_size:
+        batch_size = max(2, len(tr))
+    log(f"data {data_dir}: {len(data['y'])} frames, train {len(tr)}, val {len(va)} "
+        f"(scene-held-out), loaded in {time.perf_counter() - t_start:.1f} s")
+
+    net = emb.RiskNet()
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    steps_per_epoch = max(1, len(tr) // batch_size)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch,
+                                                pct_start=0.15)
+    x, ctx, y = data["x"], data["ctx"], data["y"]
+    history, best, best_state, best_epoch = [], None, None, 0
+    for epoch in range(epochs):
+        net.train()
+        order = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]
+        losses = []
+        for b in range(steps_per_epoch):
+            idx = order[b * batch_size:(b + 1) * batch_size]
+            loss = risk_loss(net.logits(_augment(x[idx], gen), ctx[idx]), y[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+        row = {"epoch": epoch + 1, "train_loss": float(np.mean(losses))}
+        if len(va):
+            m = metrics(predict(net, x[va], ctx[va]), y[va].numpy())
+            row.update(val_mae=m["mae"], val_spearman=m["spearman"])
+        history.append(row)
+        log("  ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        # The best validation Spearman rho (then MAE); without a validation split, the last epoch.
+        score = (row["val_spearman"], -row["val_mae"]) if len(va) else (epoch, 0.0)
+        if not all(math.isfinite(v) for v in score):
+            score = (-math.inf, -math.inf)
+        if best is None or score >= best:
+            best, best_state, best_epoch = score, copy.deepcopy(net.state_dict()), epoch + 1
+    net.load_state_dict(best_state)
+    net.eval()
+    train_s = time.perf_counter() - t_start
+
+    summary = {
+        "data": {k: data["metadata"].get(k) for k in ("seed", "frames", "scenes", "envs",
+                                                       "risk_stats", "poses_per_scene")},
+        "data_dir": str(data_dir),
+        "training": {"epochs": epochs, "seed": seed, "batch_size": batch_size, "lr": lr,
+                     "weight_decay": weight_decay, "threads": threads, "loss": "BCE of r on the soft label + BCE of the gate on label > 1e-4",
+                     "augmentation": "left-right mirror, brightness x U(0.85, 1.15), dropout "
+                                     f"{emb.DROPOUT} on the flattened map",
+                     "selection": "epoch with the highest validation Spearman rho",
+                     "selected_epoch": best_epoch, "seconds": round(train_s, 1)},
+        "history": history,
+        "metrics": {},
+    }
+    if len(va):
+        summary["metrics"]["validation (held-out scenes of the training seed; selects the epoch)"] = metrics(
+            predict(net, x[va], ctx[va]), y[va].numpy())
+    emb.save_weights(net, out_file, {"train_seed": seed, "data_seed": data["metadata"].get("seed"),
+                                     "epochs": epochs})
+    torch.set_num_threads(threads_before)
+    if heldout_dir is not None:
+        summary["heldout_dir"] = str(heldout_dir)
+        held = read_metadata(heldout_dir)
+        summary["heldout_data"] = {k: held.get(k) for k in ("seed", "frames", "scenes",
+                                                            "poses_per_scene", "risk_stats")}
+        if held.get("seed") == data["metadata"].get("seed"):
+            log(f"warning: held-out folder {heldout_dir} has the training seed; its scenes are "
+                "the training scenes")
+        summary["metrics"]["held-out seed"] = evaluate(out_file, heldout_dir)
+    if paper_pairs:
+        summary["paper_pairs"] = evaluate_paper_pairs(out_file)
+    summary["weights_bytes"] = os.path.getsize(out_file)
+    summary["latency_ms_1_thread"] = measure_latency(out_file)
+    write_model_card(out_file, summary)
+    log(f"wrote {out_file} ({summary['weights_bytes']} bytes) and its model card in "
+        f"{time.perf_counter() - t_start:.1f} s")
+    return summary
+
+
+def evaluate(weights, data_dir) -> dict:
+    """MAE and Spearman rho of ``weights`` (None: the shipped ones) on a risk data folder, overall
+    and per environment."""
+    net, _ = emb.load_net(weights)
+    data = load_training_arrays(data_dir)
+    pred = predict(net, data["x"], data["ctx"])
+    y = data["y"].numpy()
+    out = metrics(pred, y)
+    out["data_seed"] = data["metadata"].get("seed")
+    out["by_env"] = {env: metrics(pred[data["env"] == i], y[data["env"] == i])
+                     for i, env in enumerate(ENVIRONMENTS) if np.any(data["env"] == i)}
+    return out
+
+
+def evaluate_paper_pairs(weights, *, renderer_factory=None, steps: int = 20) -> dict:
+    """Metrics on straight-path frames of the paper's 4 scenarios x 2 environments, and pooled."""
+    net, _ = emb.load_net(weights)
+    pairs, all_pred, all_y = {}, [], []
+    for name in BUILTIN_SCENARIOS:
+        for env in ENVIRONMENTS:
+            f = paper_pair_frames(name, env, steps=steps, renderer_factory=renderer_factory)
+            pred = predict(net, emb.preprocess_images(f["images"]),
+                           emb.context_features(f["h_min"], f["speed"]))
+            pairs[f"{name}/{env}"] = metrics(pred, f["risk"])
+            all_pred.append(pred)
+            all_y.append(f["risk"])
+    pairs["pooled"] = metrics(np.concatenate(all_pred), np.concatenate(all_y))
+    return pairs
+
+
+def measure_latency(weights, repeats: int = 200) -> dict:
+    """Median and p95 of EmbeddedRiskModel.estimate on a 320x240 frame, one thread (a figure,
+    not a test)."""
+    from alphaadj_drake.models.base import RiskQuery
+
+    threads_before = torch.get_num_threads()
+    model = emb.EmbeddedRiskModel.load(weights, num_threads=1)
+    rng = np.random.default_rng(0)
+    q = RiskQuery(image=rng.integers(0, 256, (240, 320, 3), dtype=np.uint8), h_min=2.0,
+                  speed=0.4, t_capture=0.0)
+    for _ in range(20):
+        model.estimate(q)
+    ms = [model.estimate(q).latency_ms["total"] for _ in range(repeats)]
+    torch.set_num_threads(threads_before)
+    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}
+
+
+def camera_half_fov_deg(camera: CameraParams | None = None) -> float:
+    """Horizontal half field of view of the default camera, degrees."""
+    c = camera or CameraParams()
+    return math.degrees(math.atan(math.tan(math.radians(c.fov_y_deg) / 2) * c.width / c.height))
+
+
+def _fmt(m: dict) -> str:
+    return f"| {m['n']} | {m['mae']:.3f} | {m['spearman']:.3f} |"
+
+
+def write_model_card(out_file: Path, summary: dict) -> None:
+    """``<out>.md`` (the card) and ``<out>.json`` (the same figures, machine-readable)."""
+    out_file = Path(out_file)
+    out_file.with_suffix(".json").write_text(json.dumps(summary, indent=2, default=float))
+    d, tr = summary["data"], summary["training"]
+    lines = [
+        f"# Embedded RGB risk model ({emb.ARCH} v{emb.ARCH_VERSION})",
+        "",
+        "The default `--risk embedded` estimator of alphaadj-drake: a small CNN that reads the "
+        "robot's egocentric RGB frame and the controller's context (h_min, v) and returns a "
+        "collision risk r in [0, 1]. It imitates the geometric oracle from pixels; it is not the "
+        "paper's VLM, and is the baseline a VLM must beat.",
+        "",
+        "## Model",
+        f"- Input: the frame, area-downsampled inside the model to {emb.INPUT_W}x{emb.INPUT_H}; "
+        "context tanh(h_min/2), tanh(h_min/10) (h_min in m^2; inf/NaN read as "
+        f"{emb.H_FAR}) and v/{emb.V_REF} clipped to [0, 2].",
+        f"- Network: 4 conv3x3 stride-2 blocks {list(emb.WIDTHS)} + BatchNorm + ReLU, "
+        f"flattened map -> {emb.HIDDEN}, concatenated with the context -> {emb.HIDDEN} -> "
+        "two logits (a, b), r = sigmoid(a) sigmoid(b): b is a gate trained on label > 0.",
+        f"- Weights: `{out_file.name}`, {summary['weights_bytes']} bytes (float32 safetensors).",
+        f"- Inference, one CPU thread, 320x240 frame: median "
+        f"{summary['latency_ms_1_thread']['median']:.2f} ms, p95 "
+        f"{summary['latency_ms_1_thread']['p95']:.2f} ms (measured at training time; "
+        "`python benchmarks/bench_embedded.py` re-measures).",
+        "",
+        "## Label",
+        LABEL_DEFINITION + ". It is the quantity the oracle source gives "
+        "(robot radius 0.3 m).",
+        "",
+        "## Data",
+        f"- Training folder `{summary['data_dir']}`: seed {d['seed']}, {d['frames']} frames of "
+        f"{d['scenes']} randomised scenes ({d['poses_per_scene']} robot poses each) in "
+        f"{', '.join(d['envs'] or [])}; risk stats {d['risk_stats']}.",
+        "- Scenes: 0-5 cylinders, radius 0.2-0.6 m, height 0.4-1.0 m, random colours and "
+        "positions, static / sinusoidal / linear motion; robot poses often facing an obstacle "
+        "at 0.02-3.5 m clearance and up to 75 deg off-axis, else wandering; speed 0-0.5 m/s. "
+        "Not the evaluation scenarios.",
+        "- Context as the VLM prompt has it: h_min (padded barrier, padding 0.1 m) and v.",
+        "",
+        "## Training",
+        f"- {tr['epochs']} epochs, seed {tr['seed']}, batch {tr['batch_size']}, AdamW lr "
+        f"{tr['lr']} one-cycle, weight decay {tr['weight_decay']}, {tr['loss']}, "
+        f"augmentation: {tr['augmentation']}; {tr['selection']} (epoch {tr['selected_epoch']}); "
+        f"{tr['threads']} threads, "
+        f"{tr['seconds']} s.",
+        "",
+        "## Metrics",
+        "| frames | n | MAE | Spearman rho |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name, m in summary["metrics"].items():
+        lines.append(f"| {name} " + _fmt(m))
+    for name, m in summary.get("paper_pairs", {}).items():
+        lines.append(f"| paper pair {name} " + _fmt(m))
+    lines += [
+        "",
+        "Held-out seed: a folder made by `alphaadj make-risk-data` with another seed "
+        "(scene RNG streams disjoint from training's). Paper pairs: straight paths from the "
+        "start toward the goal at lateral offsets -0.6..0.6 m, heading for the goal, "
+        "v = 0.4 m/s, t = travel time; Spearman rho is undefined (nan) where a pair's labels "
+        "are constant.",
+        "",
+        "## Reproduce",
+        "```",
+        f"alphaadj make-risk-data --frames {d['frames']} --seed {d['seed']} "
+        f"--poses-per-scene {d['poses_per_scene']} --out data/train",
+        *([f"alphaadj make-risk-data --frames {summary['heldout_data']['frames']} --seed "
+           f"{summary['heldout_data']['seed']} --poses-per-scene "
+           f"{summary['heldout_data']['poses_per_scene']} --out data/heldout"]
+          if "heldout_data" in summary else []),
+        f"alphaadj train-risk --data data/train --out {out_file.name} --epochs {tr['epochs']} "
+        f"--seed {tr['seed']} --threads {tr['threads']}"
+        + (" --heldout data/heldout" if "heldout_data" in summary else "")
+        + (" --paper-pairs" if "paper_pairs" in summary else ""),
+        f"alphaadj eval-risk --weights {out_file.name}"
+        + (" --data data/heldout" if "heldout_data" in summary else ""),
+        "```",
+        "",
+        "## Limits",
+        "- One frame shows no motion: closing speed from an obstacle's own velocity is "
+        "invisible, so risk from a fast approaching obstacle is under-estimated until it is near.",
+        "- Trained on the project's synthetic renders only; other scenes, lighting or cameras "
+        "are out of distribution.",
+        "- Obstacles out of the camera's view (beside or behind) reach the model only through "
+        f"h_min. The label weighs obstacles up to +-{math.degrees(FADE):.0f} deg off the "
+        f"heading, the camera sees +-{camera_half_fov_deg():.1f} deg across, so part of the "
+        "label comes from obstacles no frame shows.",
+    ]
+    out_file.with_suffix(".md").write_text("\n".join(lines) + "\n")

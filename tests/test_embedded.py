@@ -1,0 +1,244 @@
+"""The embedded RGB risk model: shipped weights, vision behaviour, training, bad weights files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from alphaadj_drake.models import embedded as emb
+from alphaadj_drake.models.base import RiskQuery, safe_estimate
+from alphaadj_drake.models.registry import make_risk_model
+from alphaadj_drake.params import CbfParams, RobotParams
+from alphaadj_drake.scenarios.schema import ENVIRONMENTS, Obstacle, Scenario
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return emb.EmbeddedRiskModel.load()
+
+
+def _query(image, h_min=5.0, speed=0.4):
+    return RiskQuery(image=image, h_min=h_min, speed=speed, t_capture=0.0)
+
+
+def _h_min(pose, obstacles) -> float:
+    if not obstacles:
+        return math.inf
+    r = RobotParams().radius + CbfParams().padding
+    return min(float(np.sum((np.asarray(o.center) - pose[:2]) ** 2)) - (o.radius + r) ** 2
+               for o in obstacles)
+
+
+# ---------------------------------------------------------------- shipped weights
+
+def test_shipped_weights_load_and_give_a_risk_in_unit_interval(shipped):
+    rng = np.random.default_rng(3)
+    for image in (np.zeros((240, 320, 3), np.uint8), rng.integers(0, 256, (240, 320, 3), np.uint8),
+                  rng.integers(0, 256, (480, 640, 4), np.uint8)):
+        result = shipped.estimate(_query(image))
+        assert result.valid, result.error
+        assert 0.0 <= result.risk <= 1.0
+        assert result.latency_ms["total"] > 0.0
+    assert shipped.needs_image
+    assert emb.DEFAULT_WEIGHTS.stat().st_size < 2_000_000
+
+
+def test_registry_builds_the_embedded_model_by_default_name():
+    model = make_risk_model("embedded")
+    assert isinstance(model, emb.EmbeddedRiskModel)
+    assert model.path == emb.DEFAULT_WEIGHTS
+
+
+def test_estimate_is_deterministic(shipped):
+    image = np.random.default_rng(5).integers(0, 256, (240, 320, 3), np.uint8)
+    a, b = shipped.estimate(_query(image)), shipped.estimate(_query(image))
+    assert a.risk == b.risk
+
+
+def test_bad_queries_give_invalid_results_not_exceptions(shipped):
+    cases = [None, np.zeros((240, 320), np.uint8), np.zeros((240, 320, 3), np.float32),
+             np.zeros((4, 4, 3), np.uint8), "not an image"]
+    for image in cases:
+        result = safe_estimate(shipped, _query(image))
+        assert not result.valid and result.risk is None
+        assert "image" in result.error
+    result = shipped.estimate(RiskQuery(image=np.zeros((240, 320, 3), np.uint8), h_min="x",
+                                        speed=0.1, t_capture=0.0))
+    assert not result.valid and "h_min" in result.error
+
+
+def test_context_without_obstacles_or_unknown_is_accepted(shipped):
+    image = np.full((240, 320, 3), 128, np.uint8)
+    for h in (math.inf, math.nan, -1e9, 1e9):
+        result = shipped.estimate(_query(image, h_min=h, speed=math.nan))
+        assert result.valid and 0.0 <= result.risk <= 1.0
+
+
+# ---------------------------------------------------------------- vision behaviour
+
+@pytest.mark.parametrize("env", ENVIRONMENTS)
+def test_obstacle_close_ahead_scores_higher_than_open_floor_or_behind(shipped, env):
+    from alphaadj_drake.diagrams.scene import FrameRenderer
+
+    pose = np.array([0.0, 0.0, 0.0])
+    ahead = [Obstacle(name="a", center=[1.3, 0.05], radius=0.4, color=[0.85, 0.33, 0.1])]
+    behind = [Obstacle(name="b", center=[-1.3, 0.05], radius=0.4, color=[0.85, 0.33, 0.1])]
+    risks = {}
+    for label, obstacles in (("ahead", ahead), ("open", []), ("behind", behind)):
+        scenario = Scenario(name=label, obstacles=obstacles, env=env)
+        image = FrameRenderer(scenario, env).render(pose, t=0.0)
+        result = shipped.estimate(_query(image, h_min=_h_min(pose, obstacles), speed=0.4))
+        assert result.valid, result.error
+        risks[label] = result.risk
+    # Behind the robot: the same h_min as ahead, so only the image tells them apart.
+    assert risks["ahead"] > risks["open"] + 0.2, risks
+    assert risks["ahead"] > risks["behind"] + 0.2, risks
+
+
+# ---------------------------------------------------------------- training end to end
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    from alphaadj_drake.models.risk_data import make_risk_data
+
+    out = tmp_path_factory.mktemp("risk_data")
+    meta = make_risk_data(40, 7, out, poses_per_scene=10)
+    assert meta["frames"] == 40 and len(meta["shards"]) >= 1
+    return out
+
+
+def test_make_risk_data_writes_labelled_frames_from_both_environments(tiny_data):
+    from alphaadj_drake.models.risk_data import load_risk_data
+
+    d = load_risk_data(tiny_data)
+    assert d["images"].shape == (40, 240, 320, 3) and d["images"].dtype == np.uint8
+    assert set(d["env"].tolist()) == {0, 1}
+    assert np.all((d["risk"] >= 0.0) & (d["risk"] <= 1.0))
+    assert np.all(d["speed"] >= 0.0) and np.all(d["speed"] <= 0.5)
+    assert d["metadata"]["seed"] == 7 and "geometric_risk" in d["metadata"]["label"]
+    assert len(np.unique(d["scene"])) == 4
+
+
+def test_make_risk_data_rejects_bad_arguments(tmp_path, tiny_data):
+    from alphaadj_drake.models.risk_data import make_risk_data
+
+    with pytest.raises(ValueError, match="frames"):
+        make_risk_data(0, 1, tmp_path)
+    with pytest.raises(ValueError, match="seed"):
+        make_risk_data(5, -1, tmp_path)
+    with pytest.raises(ValueError, match="already holds shards"):
+        make_risk_data(5, 1, tiny_data)
+
+
+def test_training_on_a_tiny_dataset_runs_and_its_loss_decreases(tiny_data, tmp_path):
+    from alphaadj_drake.models.risk_train import evaluate, train
+
+    out = tmp_path / "tiny.safetensors"
+    summary = train(tiny_data, out, epochs=12, seed=0, batch_size=16, threads=1,
+                    val_fraction=0.25, log=lambda _: None)
+    losses = [row["train_loss"] for row in summary["history"]]
+    assert len(losses) == 12
+    assert np.mean(losses[-3:]) < losses[0]
+    assert out.is_file() and out.with_suffix(".md").is_file() and out.with_suffix(".json").is_file()
+    assert "Spearman" in out.with_suffix(".md").read_text()
+    model = emb.EmbeddedRiskModel.load(out)
+    assert model.estimate(_query(np.zeros((240, 320, 3), np.uint8))).valid
+    m = evaluate(out, tiny_data)
+    assert m["n"] == 40 and 0.0 <= m["mae"] <= 1.0
+    # Seeded: the same seed gives the same weights (the header's metadata order may vary).
+    again = tmp_path / "again.safetensors"
+    train(tiny_data, again, epochs=12, seed=0, batch_size=16, threads=1, val_fraction=0.25,
+          log=lambda _: None)
+    first, second = load_file(str(out)), load_file(str(again))
+    assert first.keys() == second.keys()
+    assert all(torch.equal(first[k], second[k]) for k in first)
+
+
+# ---------------------------------------------------------------- bad weights files
+
+def test_missing_weights_give_file_not_found_naming_the_file(tmp_path):
+    path = tmp_path / "nope.safetensors"
+    with pytest.raises(FileNotFoundError, match="nope.safetensors.*train-risk"):
+        emb.EmbeddedRiskModel.load(path)
+    with pytest.raises(FileNotFoundError, match="nope.safetensors"):
+        make_risk_model(f"embedded:{path}")
+
+
+def test_truncated_or_garbage_weights_give_value_error(tmp_path):
+    data = emb.DEFAULT_WEIGHTS.read_bytes()
+    for name, content in (("truncated", data[: len(data) // 2]), ("header_only", data[:40]),
+                          ("garbage", b"\x00not a weights file" * 10), ("empty", b"")):
+        path = tmp_path / f"{name}.safetensors"
+        path.write_bytes(content)
+        with pytest.raises(ValueError, match=f"{name}.safetensors.*(truncated|safetensors)"):
+            emb.EmbeddedRiskModel.load(path)
+
+
+def test_incompatible_weights_give_value_error(tmp_path):
+    net = emb.RiskNet()
+    state = {k: v for k, v in net.state_dict().items() if v.is_floating_point()}
+    wrong_version = tmp_path / "old.safetensors"
+    save_file(state, str(wrong_version), metadata={**emb.weights_metadata(), "arch_version": "0"})
+    with pytest.raises(ValueError, match="old.safetensors.*incompatible.*arch_version"):
+        emb.EmbeddedRiskModel.load(wrong_version)
+    no_metadata = tmp_path / "bare.safetensors"
+    save_file(state, str(no_metadata))
+    with pytest.raises(ValueError, match="bare.safetensors.*incompatible"):
+        emb.EmbeddedRiskModel.load(no_metadata)
+    wrong_shapes = tmp_path / "shapes.safetensors"
+    bad = dict(state)
+    bad["embed.weight"] = torch.zeros(3, 3)
+    save_file(bad, str(wrong_shapes), metadata=emb.weights_metadata())
+    with pytest.raises(ValueError, match="shapes.safetensors.*do not fit"):
+        emb.EmbeddedRiskModel.load(wrong_shapes)
+    missing = tmp_path / "missing_tensor.safetensors"
+    save_file({k: v for k, v in state.items() if k != "head.2.bias"}, str(missing),
+              metadata=emb.weights_metadata())
+    with pytest.raises(ValueError, match="missing_tensor.safetensors.*head.2.bias"):
+        emb.EmbeddedRiskModel.load(missing)
+    nan = tmp_path / "nan.safetensors"
+    save_file({**state, "head.2.bias": torch.full_like(state["head.2.bias"], float("nan"))},
+              str(nan),
+              metadata=emb.weights_metadata())
+    with pytest.raises(ValueError, match="nan.safetensors.*NaN"):
+        emb.EmbeddedRiskModel.load(nan)
+
+
+# ---------------------------------------------------------------- CLI
+
+def _parse(configure, argv):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    return parser.parse_args(argv)
+
+
+def test_eval_cli_prints_mae_and_spearman(tiny_data, capsys):
+    from alphaadj_drake.models import risk_cli
+
+    args = _parse(risk_cli.configure_eval, ["--data", str(tiny_data), "--no-paper-pairs"])
+    assert risk_cli.run_eval(args) == 0
+    out = capsys.readouterr().out
+    assert "MAE" in out and "Spearman rho" in out and "toy" in out and "warehouse" in out
+
+
+def test_cli_reports_bad_inputs_clearly(tmp_path, capsys):
+    from alphaadj_drake.models import risk_cli
+
+    args = _parse(risk_cli.configure_eval, ["--data", str(tmp_path), "--no-paper-pairs"])
+    assert risk_cli.run_eval(args) == 2
+    assert "metadata.json" in capsys.readouterr().err
+    args = _parse(risk_cli.configure_eval, ["--weights", str(tmp_path / "w.safetensors"),
+                                            "--data", str(tmp_path), "--no-paper-pairs"])
+    assert risk_cli.run_eval(args) == 2
+    assert "w.safetensors" in capsys.readouterr().err
+    args = _parse(risk_cli.configure_train, ["--data", str(tmp_path), "--out", "w.bin"])
+    assert risk_cli.run_train(args) == 2
+    assert ".safetensors" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _parse(risk_cli.configure_make_data, ["--frames", "0", "--seed", "1", "--out", "x"])
