@@ -24,7 +24,6 @@ import multiprocessing
 import os
 import re
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Iterable, Iterator, Sequence
@@ -333,9 +332,6 @@ def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-WORKER_TASKS = 60  # rollouts per worker process before it is replaced
-
-
 def _run_process_pool(tasks, params, artifact_dir, rollout, jobs) -> Iterator[tuple[Task, dict]]:
     """A spawn-context pool (pydrake is not fork-safe once renderers exist); one restart
     if a worker dies, after which the unfinished jobs become error rows."""
@@ -345,10 +341,8 @@ def _run_process_pool(tasks, params, artifact_dir, rollout, jobs) -> Iterator[tu
         if not pending:
             return
         ctx = multiprocessing.get_context("spawn")
-        # Fresh workers now and then: a VTK render engine's memory is not all returned.
-        recycle = {"max_tasks_per_child": WORKER_TASKS} if sys.version_info >= (3, 11) else {}
         pool = cf.ProcessPoolExecutor(max_workers=min(jobs, len(pending)), mp_context=ctx,
-                                      initializer=_worker_init, initargs=(threads,), **recycle)
+                                      initializer=_worker_init, initargs=(threads,))
         try:
             futures = {pool.submit(run_task, t, params, artifact_dir, rollout): t for t in pending}
             broken = []
