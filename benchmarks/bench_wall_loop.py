@@ -69,6 +69,7 @@ def run(url: str, seconds: float, env: str) -> dict:
 
     simulator.set_monitor(monitor)
     simulator.set_target_realtime_rate(1.0)
+    h.warm_up(simulator.get_mutable_context())
     simulator.Initialize()
     simulator.ResetStatistics()
     start = time.perf_counter()

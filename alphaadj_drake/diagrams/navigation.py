@@ -81,6 +81,12 @@ class NavigationHandles:
         """A named output port of the diagram (exported: see build_navigation_diagram)."""
         return self.diagram.GetOutputPort(name)
 
+    def warm_up(self, root_context) -> None:
+        """Render one frame now, so the renderer's first-use cost does not land in a timed step."""
+        if self.scene is not None and self.scene.camera is not None:
+            self.scene.camera.color_image_output_port().Eval(
+                self.scene.camera.GetMyContextFromRoot(root_context))
+
 
 def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskModel,
                              params: Optional[AlphaAdjParams] = None, *, env: Optional[str] = None,

@@ -148,6 +148,7 @@ def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None
         simulator.set_monitor(handles.monitor.simulator_monitor())
         if params.latency.mode == "wall":
             simulator.set_target_realtime_rate(1.0)
+            handles.warm_up(simulator.get_mutable_context())
         simulator.Initialize()
         simulator.ResetStatistics()
         run_start = time.perf_counter()
