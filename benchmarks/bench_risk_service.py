@@ -14,14 +14,11 @@ Goal on this machine: p50 <= 30 ms, p95 <= 50 ms.
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
-import tempfile
-import threading
 import time
 
 import numpy as np
+from tiny_server import start_tiny_server
 
 GOAL_P50_MS, GOAL_P95_MS = 30.0, 50.0
 
@@ -37,30 +34,6 @@ def synthetic_frame(h: int = 240, w: int = 320) -> np.ndarray:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def start_server(mode: str, threads: int):
-    """(process, url) for a tiny-LLaVA server on a free loopback port."""
-    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS=str(threads))
-    cmd = [sys.executable, "-m", "alphaadj_drake.models.server", "--backend", "tiny",
-           "--mode", mode, "--host", "127.0.0.1", "--port", "0",
-           "--torch-threads", str(threads)]
-    log = tempfile.TemporaryFile()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, env=env, text=True)
-    found = {}
-
-    def read_banner():
-        for line in proc.stdout:
-            if "risk service on " in line:
-                found["url"] = line.split("risk service on ", 1)[1].split()[0]
-                return
-
-    reader = threading.Thread(target=read_banner, daemon=True)
-    reader.start()
-    reader.join(timeout=180)
-    if "url" not in found:
-        proc.kill()
-        log.seek(0)
-        sys.exit(f"server did not start:\n{log.read().decode(errors='replace')[-3000:]}")
-    return proc, found["url"]
 
 
 def bench(url: str, n: int, warmup: int, png_level: int) -> dict:
@@ -118,7 +91,7 @@ def main(argv=None) -> int:
         proc = None
         url = args.url
         if url is None:
-            proc, url = start_server(mode, args.threads)
+            proc, url = start_tiny_server(mode, args.threads)
         try:
             s = bench(url, args.requests, args.warmup, args.png_level)
         finally:

@@ -12,19 +12,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
-import subprocess
 import sys
 import time
 import urllib.request
 
 import numpy as np
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tiny_server import start_tiny_server
 
 
 def wait_healthy(url: str, timeout_s: float = 120.0) -> None:
@@ -94,15 +87,7 @@ def main(argv=None) -> int:
                     help="the tiny model's mode (random weights write no JSON in generate)")
     ap.add_argument("--env", default="toy", choices=("toy", "warehouse"))
     args = ap.parse_args(argv)
-    server = None
-    url = args.url
-    if url is None:
-        port = free_port()
-        url = f"http://127.0.0.1:{port}"
-        env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
-        server = subprocess.Popen([sys.executable, "-m", "alphaadj_drake.cli", "serve", "--backend",
-                                   "tiny", "--mode", args.mode, "--host", "127.0.0.1",
-                                   "--port", str(port)], env=env)
+    server, url = (None, args.url) if args.url else start_tiny_server(args.mode, 1)
     try:
         wait_healthy(url)
         r = run(url, args.seconds, args.env)

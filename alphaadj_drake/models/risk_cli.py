@@ -11,30 +11,12 @@ import json
 import sys
 import time
 
+from alphaadj_drake.cli import non_negative_int, positive_int
+
 
 def _error(msg: str) -> int:
     print(f"error: {msg}", file=sys.stderr)
     return 2
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 # ---------------------------------------------------------------- make-risk-data
@@ -42,13 +24,13 @@ def _seed(text: str) -> int:
 def configure_make_data(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Render labelled egocentric frames of randomised scenes (both "
                           "environments) for the embedded risk model.")
-    parser.add_argument("--frames", type=_positive_int, required=True, help="frames to render")
-    parser.add_argument("--seed", type=_seed, required=True,
+    parser.add_argument("--frames", type=positive_int, required=True, help="frames to render")
+    parser.add_argument("--seed", type=non_negative_int, required=True,
                         help="scene seed; use another seed for held-out frames")
     parser.add_argument("--out", required=True, help="empty output folder (npz shards + metadata)")
-    parser.add_argument("--poses-per-scene", type=_positive_int, default=10,
+    parser.add_argument("--poses-per-scene", type=positive_int, default=10,
                         help="robot poses rendered per random scene (default 10)")
-    parser.add_argument("--workers", type=_positive_int, default=1,
+    parser.add_argument("--workers", type=positive_int, default=1,
                         help="render processes at a time (default 1)")
 
 
@@ -78,13 +60,13 @@ def configure_train(parser: argparse.ArgumentParser) -> None:
     parser.description = "Train the embedded risk model; writes safetensors + a model card."
     parser.add_argument("--data", required=True, help="folder made by make-risk-data")
     parser.add_argument("--out", required=True, help="weights file to write (.safetensors)")
-    parser.add_argument("--epochs", type=_positive_int, default=30)
-    parser.add_argument("--seed", type=_seed, default=0)
+    parser.add_argument("--epochs", type=positive_int, default=30)
+    parser.add_argument("--seed", type=non_negative_int, default=0)
     parser.add_argument("--heldout", default=None,
                         help="a folder made with another seed, scored into the model card")
     parser.add_argument("--paper-pairs", action="store_true",
                         help="also score the paper's 8 (scenario, env) pairs into the card")
-    parser.add_argument("--threads", type=_positive_int, default=2, help="torch threads (default 2)")
+    parser.add_argument("--threads", type=positive_int, default=2, help="torch threads (default 2)")
 
 
 def run_train(args) -> int:
