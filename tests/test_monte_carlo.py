@@ -91,10 +91,9 @@ def test_batch_runs_every_layout_and_cross_checks_agree(batch):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "finding: random layouts collide (11.7% of 1000 with AlphaAdj; fixed alpha_min too): movers "
-    "faster than v_max, the escape fallback driving into a neighbour it ignores, and the "
-    "heading-mode unicycle turning in place. Seeds and analysis: the report, "
-    "benchmarks/monte_carlo.py"))
+    "finding: random layouts collide (10.5% of 200 with AlphaAdj after the relaxed-QP fallback, "
+    "11.7% of 1000 before it): movers faster than v_max, and the heading-mode unicycle turning "
+    "in place. Seeds and analysis: the issue notes, benchmarks/monte_carlo.py"))
 def test_no_layout_collides(batch):
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}
