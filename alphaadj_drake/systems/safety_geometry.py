@@ -15,12 +15,6 @@ def barrier_values(p, centers, radii_sum) -> np.ndarray:
     return np.einsum("ij,ij->i", d, d) - np.asarray(radii_sum, float) ** 2
 
 
-def clearances(p, centers, radii) -> np.ndarray:
-    """Distance from the circle of radius ``radii`` around each centre to p."""
-    d = np.asarray(centers, float).reshape(-1, 2) - np.asarray(p[:2], float)
-    return np.hypot(d[:, 0], d[:, 1]) - np.asarray(radii, float)
-
-
 class SafetyGeometry(LeafSystem):
     """Inputs ``robot_state``, ``velocity`` (v, omega), ``obstacle_states``.
 
