@@ -98,7 +98,7 @@ def test_is_stale_threshold_and_no_estimate():
     assert is_stale(3.0, math.nan, 1.5)
 
 
-def test_vectorised_obstacle_motion_matches_the_per_obstacle_formulas():
+def test_obstacle_motion_follows_the_scenario_equations():
     from alphaadj_drake.scenarios.schema import (
         Linear,
         Obstacle,
@@ -112,7 +112,15 @@ def test_vectorised_obstacle_motion_matches_the_per_obstacle_formulas():
                  Obstacle(center=[7.0, 0.1], motion=Linear(velocity=[-0.35, 0.05]))]
     motion = ObstacleMotion(obstacles)
     for t in (0.0, 1.7, 12.25):
+        expected_c = np.array([[1.0, 2.0],
+                               [5.0, 1.2 * math.sin(0.55 * t + 0.3)],
+                               [7.0 - 0.35 * t, 0.1 + 0.05 * t]])
+        expected_v = np.array([[0.0, 0.0],
+                               [0.0, 1.2 * 0.55 * math.cos(0.55 * t + 0.3)],
+                               [-0.35, 0.05]])
         centers, velocities = motion.states(t)
+        np.testing.assert_allclose(centers, expected_c, atol=1e-12)
+        np.testing.assert_allclose(velocities, expected_v, atol=1e-12)
         for j, ob in enumerate(obstacles):
-            np.testing.assert_allclose(centers[j], obstacle_center(ob, t), atol=1e-12)
-            np.testing.assert_allclose(velocities[j], obstacle_velocity(ob, t), atol=1e-12)
+            np.testing.assert_allclose(obstacle_center(ob, t), expected_c[j], atol=1e-12)
+            np.testing.assert_allclose(obstacle_velocity(ob, t), expected_v[j], atol=1e-12)

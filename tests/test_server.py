@@ -32,6 +32,15 @@ from alphaadj_drake.models.server import make_app  # noqa: E402
 CONTEXT = controller_context(0.5, 0.4)
 
 
+
+def run_in_threads(worker, n: int, timeout_s: float = 120.0) -> None:
+    """worker(k) for k in 0..n-1, each on its own thread; wait for all."""
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=timeout_s)
+
 def http(method, url, body=None, headers=None):
     """(status, parsed JSON body) with urllib: a client independent of ours."""
     req = urllib.request.Request(url, data=body, method=method, headers=headers or {})
@@ -269,11 +278,7 @@ def test_eight_clients_times_25_requests_all_answered_one_at_a_time():
                 with lock:
                     results.append((k, i, r))
 
-        threads = [threading.Thread(target=worker, args=(k,)) for k in range(8)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(timeout=120)
+        run_in_threads(worker, 8)
         client.close()
         status, health = http("GET", f"{url}/health")
     assert len(results) == 200
@@ -290,11 +295,7 @@ def test_tiny_model_under_concurrent_load(tiny_url):
     def worker(k):
         results.extend(client.estimate(query(seed=k)) for _ in range(3))
 
-    threads = [threading.Thread(target=worker, args=(k,)) for k in range(8)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=120)
+    run_in_threads(worker, 8)
     client.close()
     assert len(results) == 24 and all(r.valid and 0 <= r.risk <= 1 for r in results)
 

@@ -9,7 +9,6 @@ omega: 0.55}`` or ``motion: !Linear {velocity: [-0.35, 0.0]}``.
 
 import copy
 import dataclasses as dc
-import math
 import typing
 from pathlib import Path
 
@@ -142,22 +141,11 @@ def _check_vector(owner, name, value, n, *, low=None, high=None):
 
 
 def obstacle_center(ob: Obstacle, t: float) -> np.ndarray:
-    c = np.array(ob.center, dtype=float)
-    m = ob.motion
-    if isinstance(m, SinusoidY):
-        c[1] += m.amplitude * math.sin(m.omega * t + m.phase)
-    elif isinstance(m, Linear):
-        c += np.asarray(m.velocity, dtype=float) * t
-    return c
+    return ObstacleMotion([ob]).states(t)[0][0]
 
 
 def obstacle_velocity(ob: Obstacle, t: float) -> np.ndarray:
-    m = ob.motion
-    if isinstance(m, SinusoidY):
-        return np.array([0.0, m.amplitude * m.omega * math.cos(m.omega * t + m.phase)])
-    if isinstance(m, Linear):
-        return np.asarray(m.velocity, dtype=float).copy()
-    return np.zeros(2)
+    return ObstacleMotion([ob]).states(t)[1][0]
 
 
 def obstacle_states(obstacles: typing.Sequence[Obstacle], t: float):

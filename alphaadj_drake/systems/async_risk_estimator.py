@@ -34,7 +34,6 @@ import collections
 import concurrent.futures as cf
 import dataclasses as dc
 import math
-import threading
 import time
 from typing import Optional
 
@@ -144,7 +143,6 @@ class AsyncRiskEstimator(LeafSystem):
         self._futures: dict[int, cf.Future] = {}
         self._pending: dict[int, PendingRequest] = {}
         self._abandoned: list[cf.Future] = []
-        self._lock = threading.Lock()
         self.latencies_ms: list[float] = []
         self.errors: collections.Counter = collections.Counter()
         self.frames: dict[int, list] = {}

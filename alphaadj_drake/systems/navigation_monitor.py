@@ -44,7 +44,6 @@ class NavigationMonitor(LeafSystem):
         self._goal = np.asarray(goal, float)
         self._tol = float(goal_tolerance)
         self._max_steps = int(max_steps)
-        self._dt = dt
         self.columns = ["t"]
         for _, _, cols in SIGNALS:
             self.columns.extend(cols)
