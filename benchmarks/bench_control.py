@@ -30,7 +30,7 @@ def qp_step(samples: int, n: int = 4):
         c = p + rng.uniform(1.2, 4.0, (n, 2)) * rng.choice([-1, 1], (n, 2))
         states.append((p, rng.uniform(-0.5, 0.5, 2), c, rng.uniform(-0.2, 0.2, (n, 2)),
                        np.full(n, 0.8), rng.uniform(0.2, 5.0)))
-    t_qp, t_exact = [], []
+    t_qp, t_exact, binding = [], [], []
     for p, u_nom, c, v, r, a in states:
         t0 = time.perf_counter()
         solve_cbf_qp(qp, p, u_nom, c, v, r, a)
@@ -40,7 +40,9 @@ def qp_step(samples: int, n: int = 4):
         t2 = time.perf_counter()
         t_qp.append(t1 - t0)
         t_exact.append(t2 - t1)
-    return np.array(t_qp) * 1e6, np.array(t_exact) * 1e6
+        # Where u_nom is infeasible the program is solved; elsewhere u_nom is returned.
+        binding.append(np.hypot(*u_nom) > 0.5 or bool(np.any(A @ u_nom < b)))
+    return np.array(t_qp) * 1e6, np.array(t_exact) * 1e6, np.array(binding)
 
 
 def control_step(samples: int):
@@ -83,23 +85,27 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     samples = 500 if args.quick else 5000
     rows = []
-    qp, exact = qp_step(samples)
+    qp, exact, binding = qp_step(samples)
     rows.append(("CBF-QP step, 4 obstacles, median / p99",
                  f"{np.median(qp):.1f} / {np.percentile(qp, 99):.1f} us", "<= 60 / 150 us",
-                 f"{np.median(qp) / np.median(exact):.1f}x the exact 2-D solver "
-                 f"({np.median(exact):.1f} us)"))
+                 f"{np.median(qp) / np.median(exact):.2f}x the exact 2-D solver "
+                 f"({np.median(exact):.1f} us); {100 * binding.mean():.0f}% of states bind"))
+    qb, eb = qp[binding], exact[binding]
+    rows.append(("  of which binding (Clarabel solves), median / p99",
+                 f"{np.median(qb):.1f} / {np.percentile(qb, 99):.1f} us", "",
+                 f"{np.median(qb) / np.median(eb):.2f}x the exact solver on the same states"))
     step = control_step(samples // 5)
     rows.append(("whole control step, median", f"{np.median(step):.1f} us", "<= 150 us",
                  f"p99 {np.percentile(step, 99):.1f} us"))
     rt = closed_loop("oracle", "toy", 2 if args.quick else 5)
-    rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x", ""))
+    rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x",
+                 "cluttered, oracle risk, 1800 steps"))
     if not args.skip_camera:
-        try:
-            rt = closed_loop("embedded", "warehouse", 1 if args.quick else 3)
-            rows.append(("closed-loop sim, frame/30 steps, embedded, modeled",
-                         f"{np.median(rt):.1f}x real time", ">= 30x", "warehouse scene"))
-        except Exception as e:  # the embedded model is optional for this script
-            rows.append(("closed-loop sim, frame/30 steps, embedded", "n/a", ">= 30x", str(e)))
+        for env in ("toy", "warehouse"):
+            rt = closed_loop("embedded", env, 1 if args.quick else 3)
+            rows.append((f"closed-loop sim, frame/30 steps, embedded, modeled ({env})",
+                         f"{np.median(rt):.1f}x real time", ">= 30x",
+                         "320x240 frames rendered in the loop"))
     print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}; 1 process")
     print("| figure | measured | goal | reference |")
     print("| --- | --- | --- | --- |")

@@ -68,8 +68,7 @@ class NavigationHandles:
     nominal: NominalController
     estimator: AsyncRiskEstimator
     risk_to_alpha: RiskToAlpha
-    cap_soft: AlphaCap
-    cap_hard: AlphaCap
+    cap: AlphaCap
     fusion: AlphaFusion
     cbf: CbfQpController
     unicycle: UnicycleCommand
@@ -119,8 +118,7 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
         robot_radius=params.robot.radius, seed=seed,
         staleness_clock=params.fusion.staleness_clock, record_frames=record_frames))
     r2a = b.AddNamedSystem("risk_to_alpha", RiskToAlpha(params.risk_map))
-    cap_soft = b.AddNamedSystem("alpha_cap_soft", AlphaCap(params.cap, "soft"))
-    cap_hard = b.AddNamedSystem("alpha_cap_hard", AlphaCap(params.cap, "hard"))
+    cap = b.AddNamedSystem("alpha_cap", AlphaCap(params.cap))
     fusion = b.AddNamedSystem("alpha_fusion", AlphaFusion(params.fusion.t_stale, spec.fusion))
     cbf = b.AddNamedSystem("cbf_qp", CbfQpController(
         radii, params.robot.radius, params.cbf.padding, params.cbf.v_max, lookahead=lookahead,
@@ -143,12 +141,11 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
     b.Connect(unicycle.GetOutputPort("command"), estimator.GetInputPort("command"))
     b.Connect(estimator.GetOutputPort("risk"), r2a.GetInputPort("risk"))
 
-    for cap in (cap_soft, cap_hard):
-        b.Connect(geometry.GetOutputPort("margin"), cap.GetInputPort("margin"))
-        b.Connect(geometry.GetOutputPort("speed"), cap.GetInputPort("speed"))
+    b.Connect(geometry.GetOutputPort("margin"), cap.GetInputPort("margin"))
+    b.Connect(geometry.GetOutputPort("speed"), cap.GetInputPort("speed"))
     b.Connect(r2a.GetOutputPort("alpha_vlm"), fusion.GetInputPort("alpha_vlm"))
-    b.Connect(cap_soft.GetOutputPort("alpha_cap"), fusion.GetInputPort("alpha_cap_soft"))
-    b.Connect(cap_hard.GetOutputPort("alpha_cap"), fusion.GetInputPort("alpha_cap_hard"))
+    b.Connect(cap.GetOutputPort("alpha_cap_soft"), fusion.GetInputPort("alpha_cap_soft"))
+    b.Connect(cap.GetOutputPort("alpha_cap_hard"), fusion.GetInputPort("alpha_cap_hard"))
     b.Connect(estimator.GetOutputPort("t_vlm"), fusion.GetInputPort("t_vlm"))
 
     if spec.fixed_alpha is None:
@@ -169,8 +166,8 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
         "command": unicycle.GetOutputPort("command"), "u_nom": nominal.GetOutputPort("u_nom"),
         "u_safe": cbf.GetOutputPort("u_safe"), "risk": estimator.GetOutputPort("risk"),
         "alpha_vlm": r2a.GetOutputPort("alpha_vlm"),
-        "alpha_cap_soft": cap_soft.GetOutputPort("alpha_cap"),
-        "alpha_cap_hard": cap_hard.GetOutputPort("alpha_cap"), "alpha_final": alpha_final,
+        "alpha_cap_soft": cap.GetOutputPort("alpha_cap_soft"),
+        "alpha_cap_hard": cap.GetOutputPort("alpha_cap_hard"), "alpha_final": alpha_final,
         "stale": fusion.GetOutputPort("stale"),
         "t_received": estimator.GetOutputPort("t_received"),
         "t_captured": estimator.GetOutputPort("t_captured"),
@@ -202,4 +199,4 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
     diagram = b.Build()
     diagram.set_name(f"alphaadj_navigation[{scenario.name}/{env}/{spec.name}]")
     return NavigationHandles(diagram, robot, obstacles, geometry, nominal, estimator, r2a,
-                             cap_soft, cap_hard, fusion, cbf, unicycle, monitor, scene, spec)
+                             cap, fusion, cbf, unicycle, monitor, scene, spec)

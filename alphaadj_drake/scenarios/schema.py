@@ -168,6 +168,16 @@ class ObstacleMotion:
             elif isinstance(m, Linear):
                 self.linear_v[j] = m.velocity
 
+        self.static = not (np.any(self.amp * self.omega) or np.any(self.linear_v))
+        self._static_packed = np.hstack([self.c0, np.zeros((n, 2))]).reshape(-1)
+
+    def packed(self, t: float) -> np.ndarray:
+        """[cx, cy, vx, vy] per obstacle at time t, as one 4n vector."""
+        if self.static:
+            return self._static_packed.copy()
+        centers, velocities = self.states(t)
+        return np.concatenate((centers, velocities), axis=1).reshape(-1)
+
     def states(self, t: float):
         arg = self.omega * t + self.phase
         centers = self.c0 + self.linear_v * t

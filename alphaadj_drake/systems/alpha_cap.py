@@ -33,26 +33,25 @@ def alpha_cap(m: float, v: float, *, alpha_near: float, alpha_far: float, m_safe
 
 
 class AlphaCap(LeafSystem):
-    """Inputs ``margin`` (m) and ``speed`` (m/s) -> output ``alpha_cap``.
-
-    One class, two instances: ``AlphaCap(p, "soft")`` uses alpha_near_soft and
-    ``AlphaCap(p, "hard")`` alpha_near_hard; all other constants are shared.
+    """Inputs ``margin`` (m) and ``speed`` (m/s) -> outputs ``alpha_cap_soft`` and
+    ``alpha_cap_hard``: the same cap with the floors alpha_near_soft and alpha_near_hard.
     """
 
-    def __init__(self, params: CapParams, mode: str):
+    def __init__(self, params: CapParams):
         super().__init__()
         params.validate()
-        if mode not in ("soft", "hard"):
-            raise ValueError(f"AlphaCap mode must be 'soft' or 'hard', got {mode!r}")
-        self.mode = mode
-        near = params.alpha_near_soft if mode == "soft" else params.alpha_near_hard
-        self._kw = dict(alpha_near=near, alpha_far=params.alpha_far, m_safe=params.m_safe,
-                        gamma_c=params.gamma_c, g_v=params.g_v, v_ref=params.v_ref)
+        shared = dict(alpha_far=params.alpha_far, m_safe=params.m_safe,
+                      gamma_c=params.gamma_c, g_v=params.g_v, v_ref=params.v_ref)
+        self._soft = dict(shared, alpha_near=params.alpha_near_soft)
+        self._hard = dict(shared, alpha_near=params.alpha_near_hard)
         self._margin = self.DeclareVectorInputPort("margin", 1)
         self._speed = self.DeclareVectorInputPort("speed", 1)
-        self.DeclareVectorOutputPort("alpha_cap", 1, self._calc_alpha_cap)
+        self.DeclareVectorOutputPort("alpha_cap_soft", 1, self._calc(self._soft))
+        self.DeclareVectorOutputPort("alpha_cap_hard", 1, self._calc(self._hard))
 
-    def _calc_alpha_cap(self, context, output: BasicVector):
-        m = self._margin.Eval(context)[0]
-        v = self._speed.Eval(context)[0]
-        output.SetAtIndex(0, alpha_cap(m, v, **self._kw))
+    def _calc(self, kw: dict):
+        def calc(context, output: BasicVector):
+            m = self._margin.Eval(context)[0]
+            v = self._speed.Eval(context)[0]
+            output.SetAtIndex(0, alpha_cap(m, v, **kw))
+        return calc

@@ -123,56 +123,50 @@ class AsyncRiskEstimator(LeafSystem):
         self.DeclareVectorInputPort("h_min", 1)
         self.DeclareVectorInputPort("command", 2)
 
-        # [risk, t_received, t_captured] of the held estimate, the next request id, then
-        # the counters. A discrete (not unrestricted) update: the rest of the diagram
-        # is computed once per step.
+        # The held estimate (risk, t_received, t_captured: one group each, so that they are
+        # state output ports), then the next request id and the counters. A discrete (not
+        # unrestricted) update: the rest of the diagram is computed once per step.
         x0 = np.zeros(len(_STATE))
         x0[:3] = (initial_risk, NEVER, NEVER)
-        self._xd = self.DeclareDiscreteState(BasicVector(x0))
+        self._groups = [self.DeclareDiscreteState(BasicVector(x0[i:i + 1])) for i in range(3)]
+        self._groups.append(self.DeclareDiscreteState(BasicVector(x0[3:])))
+        self._bookkeeping = self._groups[3]
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
-        held = {self.discrete_state_ticket(self._xd)}
-        self.DeclareVectorOutputPort("risk", 1, self._calc_risk, held)
-        self.DeclareVectorOutputPort("t_vlm", 1, self._calc_t_vlm, held)
-        self.DeclareVectorOutputPort("t_received", 1, self._calc_t_received, held)
-        self.DeclareVectorOutputPort("t_captured", 1, self._calc_t_captured, held)
+        risk, t_received, t_captured = self._groups[:3]
+        self.DeclareStateOutputPort("risk", risk)
+        self.DeclareStateOutputPort("t_vlm", t_captured if staleness_clock == "capture"
+                                    else t_received)
+        self.DeclareStateOutputPort("t_received", t_received)
+        self.DeclareStateOutputPort("t_captured", t_captured)
 
         # Outside the context, like an LCM receive buffer: the requests and futures in
         # flight, and a log for the metrics. One estimator serves one simulation.
         self._executor = cf.ThreadPoolExecutor(max_workers=latency.max_in_flight,
                                                thread_name_prefix="risk-backend")
         self._futures: dict[int, cf.Future] = {}
+        self._next_due = -math.inf
         self._pending: dict[int, PendingRequest] = {}
         self._abandoned: list[cf.Future] = []
         self.latencies_ms: list[float] = []
         self.errors: collections.Counter = collections.Counter()
         self.frames: dict[int, list] = {}
 
-    # ------------------------------------------------------------ outputs
-    def _calc_risk(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[0])
-
-    def _calc_t_vlm(self, context, output: BasicVector):
-        held = context.get_discrete_state(self._xd).get_value()
-        output.SetAtIndex(0, held[2] if self._clock == "capture" else held[1])
-
-    def _calc_t_received(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[1])
-
-    def _calc_t_captured(self, context, output: BasicVector):
-        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[2])
-
     # ------------------------------------------------------------ update
     def counters(self, context) -> EstimatorCounters:
-        x = context.get_discrete_state(self._xd).get_value()
+        x = self._full_state(context)
         return EstimatorCounters(*(int(v) for v in x[_STATE.index("requests"):]))
+
+    def _full_state(self, context) -> np.ndarray:
+        """The groups as one vector, in _STATE order."""
+        return np.concatenate([context.get_discrete_state(g).get_value() for g in self._groups])
 
     def _update(self, context, discrete_state):
         t = context.get_time()
         step = int(round(t / self._dt))
         capture = step % self._query.every_n_steps == 0
-        if not capture and not self._pending:
-            return  # nothing to do: the discrete state keeps its value
-        x = np.array(context.get_discrete_state(self._xd).get_value())
+        if not capture and (not self._pending or t + 1e-9 < self._next_due):
+            return  # nothing due: the discrete state keeps its value
+        x = self._full_state(context)
         for request_id in list(self._pending):
             req = self._pending[request_id]
             result = self._collect(req, t)
@@ -202,7 +196,12 @@ class AsyncRiskEstimator(LeafSystem):
                 x[_I["requests"]] += 1
             else:
                 x[_I["skipped_busy"]] += 1
-        discrete_state.set_value(int(self._xd), x)
+        for i, group in enumerate(self._groups[:3]):
+            discrete_state.set_value(group, x[i:i + 1])
+        discrete_state.set_value(self._bookkeeping, x[3:])
+        # Modeled answers land at known times; wall-mode futures are polled every step.
+        self._next_due = (min((r.t_due for r in self._pending.values()), default=math.inf)
+                          if self._lat.mode == "modeled" else -math.inf)
 
     def _running_abandoned(self) -> int:
         if self._lat.mode == "modeled":

@@ -11,21 +11,29 @@ barrier row, normalised to an approach speed (m/s), gets a slack s_j >= 0
 weighted by RELAXED_SLACK_WEIGHT, so u violates the barriers as little as it
 can, all obstacles at once. A degenerate row (zero distance) or a failed
 relaxed solve brakes.
+
+With a prediction horizon tau > 0 each moving obstacle also gets the same row
+for its centre predicted tau s ahead, c_j + c_dot_j tau (see
+``predicted_cbf_constraints``): the robot leaves an obstacle's path before
+the obstacle, faster than v_max, returns to it.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from typing import Optional
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from alphaadj_drake.params import CbfParams
 from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 
 RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
+PREDICTION_MIN_SPEED = 1e-3  # m/s; slower obstacles get no predicted row
 
 
 class QpStatus(enum.IntEnum):
@@ -44,11 +52,32 @@ def cbf_constraints(p, centers, velocities, radii_sum, alpha):
     return A, b
 
 
-class CbfQp:
-    """The MathematicalProgram, built once for n obstacles; ``solve`` updates it in place."""
+def predicted_cbf_constraints(p, centers, velocities, radii_sum, alpha, horizon,
+                              min_speed=PREDICTION_MIN_SPEED):
+    """The rows of ``cbf_constraints`` for the centres c_j + c_dot_j horizon, and a mask.
 
-    def __init__(self, num_obstacles: int, v_max: float):
+    Only obstacles faster than ``min_speed`` get a row (all of them only if horizon > 0);
+    the others get 0 u >= -1, always true, so the row count stays n.
+    """
+    c = np.asarray(centers, float).reshape(-1, 2)
+    v = np.asarray(velocities, float).reshape(-1, 2)
+    moving = (np.hypot(v[:, 0], v[:, 1]) > min_speed) & (horizon > 0.0)
+    A, b = cbf_constraints(p, c + horizon * v, v, radii_sum, alpha)
+    A[~moving] = 0.0
+    b[~moving] = -1.0
+    return A, b, moving
+
+
+class CbfQp:
+    """The MathematicalProgram, built once for n obstacles; ``solve`` updates it in place.
+
+    ``predictive`` sizes it for 2n rows: n current, then n predicted.
+    """
+
+    def __init__(self, num_obstacles: int, v_max: float, *, predictive: bool = False):
         self.v_max = float(v_max)
+        self.predictive = bool(predictive)
+        num_obstacles *= 2 if predictive else 1
         self.prog = MathematicalProgram()
         self.u = self.prog.NewContinuousVariables(2, "u")
         self._cost = self.prog.AddQuadraticCost(np.eye(2), np.zeros(2), self.u, is_convex=True)
@@ -82,7 +111,7 @@ class CbfQp:
         self._eye_n = np.eye(n)
 
     def solve(self, u_nom, A, b):
-        """(u, status). A u >= b; A has one row per obstacle."""
+        """(u, status) for rows A u >= b given with unit-norm rows (see solve_cbf_qp)."""
         self._cost.evaluator().UpdateCoefficients(self._eye, -np.asarray(u_nom, float), 0.0,
                                                   is_convex=True)
         if self._cbf is not None:
@@ -90,42 +119,65 @@ class CbfQp:
         result = self._solver.Solve(self.prog)
         if not result.is_success():
             return None, QpStatus.FALLBACK_BRAKE
-        u = result.GetSolution(self.u)
+        u = result.get_x_val()
         if not math.isfinite(u[0] + u[1]):
             return None, QpStatus.FALLBACK_BRAKE
         return u, QpStatus.SOLVED
 
-    def solve_relaxed(self, u_nom, A, b):
-        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (0, FALLBACK_BRAKE)."""
-        norms = np.hypot(A[:, 0], A[:, 1])
-        if np.any((norms < 1e-9) & (b > 0.0)):
+    def solve_relaxed(self, u_nom, A, b, degenerate):
+        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (0, FALLBACK_BRAKE).
+
+        A, b as in ``solve``; ``degenerate`` marks rows whose normal was zero (zero distance).
+        """
+        if np.any(degenerate & (b > 0.0)):
             return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
-        scale = 1.0 / np.maximum(norms, 1e-9)
         q = np.zeros(len(self._relaxed_vars))
         q[:2] = -np.asarray(u_nom, float)
         self._relaxed_cost.evaluator().UpdateCoefficients(self._relaxed_Q, q, 0.0,
                                                           is_convex=True)
         if self._relaxed_rows is not None:
             self._relaxed_rows.evaluator().UpdateCoefficients(
-                np.hstack([A * scale[:, None], self._eye_n]), b * scale, self._no_upper)
+                np.hstack([A, self._eye_n]), b, self._no_upper)
         result = self._solver.Solve(self.relaxed)
         if not result.is_success():
             return np.zeros(2), QpStatus.FALLBACK_BRAKE
-        u = result.GetSolution(self._ur)
+        u = result.get_x_val()[:2]
         if not math.isfinite(u[0] + u[1]):
             return np.zeros(2), QpStatus.FALLBACK_BRAKE
         return u, QpStatus.FALLBACK_ESCAPE
 
 
-def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
-    """The safe velocity and its status; never NaN."""
+def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, horizon=0.0):
+    """The safe velocity and its status; never NaN.
+
+    ``horizon`` > 0 adds the predicted rows; it needs a ``predictive`` qp.
+
+    Each row is scaled to a unit normal (the same constraint in m/s): unscaled
+    rows, up to 2 |p - c| long, made Clarabel hit its iteration limit on some
+    feasible states. When u_nom satisfies every row it is the optimum, and the
+    solver is skipped.
+    """
     A, b = cbf_constraints(p, centers, velocities, radii_sum, max(0.0, alpha))
+    if qp.predictive:
+        Ap, bp, _ = predicted_cbf_constraints(p, centers, velocities, radii_sum,
+                                              max(0.0, alpha), horizon)
+        A, b = np.vstack([A, Ap]), np.concatenate([b, bp])
+    elif horizon > 0.0:
+        raise ValueError("a prediction horizon needs CbfQp(..., predictive=True)")
+    u_nom = np.asarray(u_nom, float)
     # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
     if not math.isfinite(float(b.sum() + A.sum()) + u_nom[0] + u_nom[1] + alpha):
         return np.zeros(2), QpStatus.BAD_INPUT
+    if math.hypot(u_nom[0], u_nom[1]) <= qp.v_max and bool(np.all(A @ u_nom >= b)):
+        return u_nom.copy(), QpStatus.SOLVED
+    norms = np.hypot(A[:, 0], A[:, 1])
+    degenerate = norms < 1e-9
+    scale = 1.0 / np.where(degenerate, 1.0, norms)
+    A = A * scale[:, None]
+    b = b * scale
     u, status = qp.solve(u_nom, A, b)
     if u is None:
-        u, status = qp.solve_relaxed(u_nom, A, b)
+        u, status = qp.solve_relaxed(u_nom, A, b, degenerate)
     # Clarabel's tolerance can put ||u|| a hair above v_max.
     speed = math.hypot(u[0], u[1])
     if speed > qp.v_max:
@@ -139,16 +191,27 @@ class CbfQpController(LeafSystem):
 
     With ``lookahead`` l > 0 the barrier guards p + l [cos psi, sin psi] with
     radii grown by l (pair it with UnicycleCommand's 'lookahead' mode).
+    ``prediction_horizon`` tau adds the predicted rows (0 disables them; None takes
+    CbfParams' default).
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
-                 *, lookahead: float = 0.0, use_obstacle_velocity: bool = True):
+                 *, lookahead: float = 0.0, use_obstacle_velocity: bool = True,
+                 prediction_horizon: Optional[float] = None):
         super().__init__()
+        if prediction_horizon is None:
+            prediction_horizon = CbfParams().prediction_horizon
+        self._horizon = float(prediction_horizon)
+        if not (math.isfinite(self._horizon) and self._horizon >= 0.0):
+            raise ValueError(f"prediction_horizon must be finite and >= 0, got {self._horizon}")
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
         self._lookahead = float(lookahead)
         self._use_obstacle_velocity = use_obstacle_velocity
-        self._qp = CbfQp(len(radii), v_max)
+        # The predicted rows use c_dot: without obstacle velocities there are none.
+        if not use_obstacle_velocity:
+            self._horizon = 0.0
+        self._qp = CbfQp(len(radii), v_max, predictive=self._horizon > 0.0)
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._obstacles = self.DeclareVectorInputPort("obstacle_states", 4 * len(radii))
         self._u_nom = self.DeclareVectorInputPort("u_nom", 2)
@@ -172,7 +235,8 @@ class CbfQpController(LeafSystem):
         p = np.asarray(x[:2], float)
         if self._lookahead > 0.0:
             p = p + self._lookahead * np.array([math.cos(x[2]), math.sin(x[2])])
-        u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum, alpha)
+        u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum, alpha,
+                                 self._horizon)
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
 
     def _calc_u_safe(self, context, output: BasicVector):

@@ -63,28 +63,27 @@ class DifferentialDriveRobot(LeafSystem):
         self._p = params
         self._dt = dt
         self._command = self.DeclareVectorInputPort("command", 2)
-        x0 = np.array([start_pose[0], start_pose[1], start_pose[2], 0.0, 0.0], dtype=float)
-        self._xd = self.DeclareDiscreteState(BasicVector(x0))
+        # Two groups, so that ``state`` and ``velocity`` are state output ports (no calc).
+        self._pose = self.DeclareDiscreteState(BasicVector(np.asarray(start_pose[:3], float)))
+        self._vel = self.DeclareDiscreteState(BasicVector(np.zeros(2)))
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
-        state_only = {self.discrete_state_ticket(self._xd)}
-        self.DeclareVectorOutputPort("state", 3, self._calc_state, state_only)
-        self.DeclareVectorOutputPort("velocity", 2, self._calc_velocity, state_only)
-        self.DeclareVectorOutputPort("planar_velocity", 2, self._calc_planar_velocity, state_only)
+        self.DeclareStateOutputPort("state", self._pose)
+        self.DeclareStateOutputPort("velocity", self._vel)
+        self.DeclareVectorOutputPort("planar_velocity", 2, self._calc_planar_velocity,
+                                     {self.all_state_ticket()})
 
     def set_pose(self, context, pose, velocity=(0.0, 0.0)) -> None:
-        context.SetDiscreteState(self._xd, np.r_[np.asarray(pose, float), velocity])
+        context.SetDiscreteState(self._pose, np.asarray(pose, float))
+        context.SetDiscreteState(self._vel, np.asarray(velocity, float))
 
     def _update(self, context, discrete_state):
-        x = context.get_discrete_state(self._xd).get_value()
-        u = self._command.Eval(context)
-        discrete_state.set_value(self._xd, step_differential_drive(x, u, self._p, self._dt))
-
-    def _calc_state(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:3])
-
-    def _calc_velocity(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[3:])
+        x = np.concatenate((context.get_discrete_state(self._pose).get_value(),
+                            context.get_discrete_state(self._vel).get_value()))
+        x = step_differential_drive(x, self._command.Eval(context), self._p, self._dt)
+        discrete_state.set_value(self._pose, x[:3])
+        discrete_state.set_value(self._vel, x[3:])
 
     def _calc_planar_velocity(self, context, output: BasicVector):
-        x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector([x[3] * math.cos(x[2]), x[3] * math.sin(x[2])])
+        psi = context.get_discrete_state(self._pose).GetAtIndex(2)
+        v = context.get_discrete_state(self._vel).GetAtIndex(0)
+        output.SetFromVector([v * math.cos(psi), v * math.sin(psi)])

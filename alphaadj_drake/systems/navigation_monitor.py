@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
 
@@ -51,7 +53,7 @@ class NavigationMonitor(LeafSystem):
                             for k in ("x", "y", "vx", "vy"))
         # One vector, in SIGNALS order then obstacle_states: see signal_sizes().
         self._signals = self.DeclareVectorInputPort("signals", len(self.columns) - 1)
-        self._col = {c: i for i, c in enumerate(self.columns)}
+        self._clearance_col = self.columns.index("clearance_m")
         self.DeclarePeriodicPublishEvent(dt, 0.0, self._record)
         self.reset()
 
@@ -74,9 +76,9 @@ class NavigationMonitor(LeafSystem):
         row[1:] = self._signals.Eval(context)
         step = self._n
         self._n += 1
-        if row[self._col["clearance_m"]] < 0.0:
+        if row[self._clearance_col] < 0.0:
             self.outcome = "collision"
-        elif np.hypot(*(row[1:3] - self._goal)) <= self._tol:
+        elif math.hypot(row[1] - self._goal[0], row[2] - self._goal[1]) <= self._tol:
             self.outcome = "goal"
         elif step >= self._max_steps:
             self.outcome = "timeout"

@@ -11,41 +11,45 @@ pure goal-seeking nominal.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from alphaadj_drake.params import NominalParams
-from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 
 
 def nominal_velocity(p: np.ndarray, goal: np.ndarray, gain: float, v_max: float) -> np.ndarray:
-    u = gain * (np.asarray(goal, float) - np.asarray(p[:2], float))
-    speed = float(np.hypot(u[0], u[1]))
-    if not np.isfinite(speed):
+    ux, uy = gain * (goal[0] - p[0]), gain * (goal[1] - p[1])
+    speed = math.hypot(ux, uy)
+    if not math.isfinite(speed):
         return np.zeros(2)
-    return u * (v_max / speed) if speed > v_max else u
+    k = v_max / speed if speed > v_max else 1.0
+    return np.array([k * ux, k * uy])
 
 
 def circulate(u: np.ndarray, p, centers, radii_sum, circulation_gain: float,
               influence: float) -> np.ndarray:
     """Bend u around the closest obstacle ahead within ``influence`` metres of clearance."""
-    speed = float(np.hypot(u[0], u[1]))
+    ux, uy = float(u[0]), float(u[1])
+    speed = math.hypot(ux, uy)
     if circulation_gain <= 0.0 or speed < 1e-9 or len(centers) == 0:
         return u
-    d = np.asarray(centers, float) - np.asarray(p[:2], float)
-    dist = np.hypot(d[:, 0], d[:, 1])
-    clearance = dist - np.asarray(radii_sum, float)
-    ahead = (d @ u > 0.0) & (clearance < influence) & (dist > 1e-9)
-    if not np.any(ahead):
+    centers = np.asarray(centers, float).reshape(-1, 2)
+    dx, dy = centers[:, 0] - p[0], centers[:, 1] - p[1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    clearance = dist - radii_sum
+    ahead = (dx * ux + dy * uy > 0.0) & (clearance < influence) & (dist > 1e-9)
+    if not ahead.any():
         return u
     j = int(np.argmin(np.where(ahead, clearance, np.inf)))
-    n = d[j] / dist[j]
+    nx, ny = dx[j] / dist[j], dy[j] / dist[j]
     # Pass on the side the obstacle leaves open: away from the side of u it stands on.
-    cross = u[0] * n[1] - u[1] * n[0]
-    tangent = np.array([n[1], -n[0]]) if cross >= 0.0 else np.array([-n[1], n[0]])
-    weight = circulation_gain * (1.0 - max(0.0, clearance[j]) / influence)
-    bent = u / speed + weight * tangent
-    return bent * (speed / float(np.hypot(bent[0], bent[1])))
+    side = 1.0 if ux * ny - uy * nx >= 0.0 else -1.0
+    weight = circulation_gain * (1.0 - max(0.0, float(clearance[j])) / influence)
+    bx, by = ux / speed + weight * side * ny, uy / speed - weight * side * nx
+    k = speed / math.hypot(bx, by)
+    return np.array([k * bx, k * by])
 
 
 class NominalController(LeafSystem):
@@ -65,7 +69,7 @@ class NominalController(LeafSystem):
         x = self._state.Eval(context)
         u = nominal_velocity(x, self._goal, self._p.gain, self._p.v_max)
         if self._p.circulation_gain > 0.0 and len(self._radii_sum):
-            centers, _ = unpack_obstacle_states(self._obstacles.Eval(context))
+            centers = self._obstacles.Eval(context).reshape(-1, 4)[:, :2]
             u = circulate(u, x, centers, self._radii_sum, self._p.circulation_gain,
                           self._p.circulation_range)
         output.SetFromVector(u)

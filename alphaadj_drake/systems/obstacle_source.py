@@ -21,8 +21,7 @@ class ObstacleSource(LeafSystem):
                                      self._calc_states, {self.time_ticket()})
 
     def _calc_states(self, context, output: BasicVector):
-        centers, velocities = self._motion.states(context.get_time())
-        output.SetFromVector(pack_obstacle_states(centers, velocities))
+        output.SetFromVector(self._motion.packed(context.get_time()))
 
 
 def pack_obstacle_states(centers, velocities):

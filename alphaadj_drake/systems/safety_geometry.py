@@ -6,8 +6,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
-
 
 def barrier_values(p, centers, radii_sum) -> np.ndarray:
     """h_j = ||p - c_j||^2 - R_sum_j^2 (eq. hj)."""
@@ -28,6 +26,7 @@ class SafetyGeometry(LeafSystem):
         super().__init__()
         self._radii_body = np.asarray(obstacle_radii, float) + robot_radius
         self._radii_sum = self._radii_body + padding
+        self._radii_sum2 = self._radii_sum ** 2
         n = len(self._radii_sum)
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._velocity = self.DeclareVectorInputPort("velocity", 2)
@@ -50,13 +49,12 @@ class SafetyGeometry(LeafSystem):
             out.SetFromVector([np.inf, np.inf, np.inf])
             return
         p = self._state.Eval(context)
-        centers, _ = unpack_obstacle_states(self._obstacles.Eval(context))
-        d = centers - p[:2]
-        dist2 = np.einsum("ij,ij->i", d, d)
+        ob = self._obstacles.Eval(context).reshape(-1, 4)
+        dx, dy = ob[:, 0] - p[0], ob[:, 1] - p[1]
+        dist2 = dx * dx + dy * dy
         dist = np.sqrt(dist2)
-        out.SetFromVector([float(np.min(dist - self._radii_sum)),
-                           float(np.min(dist2 - self._radii_sum ** 2)),
-                           float(np.min(dist - self._radii_body))])
+        out.SetFromVector([(dist - self._radii_sum).min(), (dist2 - self._radii_sum2).min(),
+                           (dist - self._radii_body).min()])
 
     def _output(self, index: int):
         def calc(context, output: BasicVector):
