@@ -12,28 +12,21 @@ weighted by RELAXED_SLACK_WEIGHT, so u violates the barriers as little as it
 can, all obstacles at once. A degenerate row (zero distance) or a failed
 relaxed solve brakes.
 
-With a prediction horizon tau > 0 each moving obstacle also gets the same row
-for its centre predicted tau s ahead, c_j + c_dot_j tau (see
-``predicted_cbf_constraints``): the robot leaves an obstacle's path before
-the obstacle, faster than v_max, returns to it.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from typing import Optional
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from alphaadj_drake.params import CbfParams
 from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 
 RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
-PREDICTION_MIN_SPEED = 1e-3  # m/s; slower obstacles get no predicted row
 
 
 class QpStatus(enum.IntEnum):
@@ -52,32 +45,11 @@ def cbf_constraints(p, centers, velocities, radii_sum, alpha):
     return A, b
 
 
-def predicted_cbf_constraints(p, centers, velocities, radii_sum, alpha, horizon,
-                              min_speed=PREDICTION_MIN_SPEED):
-    """The rows of ``cbf_constraints`` for the centres c_j + c_dot_j horizon, and a mask.
-
-    Only obstacles faster than ``min_speed`` get a row (all of them only if horizon > 0);
-    the others get 0 u >= -1, always true, so the row count stays n.
-    """
-    c = np.asarray(centers, float).reshape(-1, 2)
-    v = np.asarray(velocities, float).reshape(-1, 2)
-    moving = (np.hypot(v[:, 0], v[:, 1]) > min_speed) & (horizon > 0.0)
-    A, b = cbf_constraints(p, c + horizon * v, v, radii_sum, alpha)
-    A[~moving] = 0.0
-    b[~moving] = -1.0
-    return A, b, moving
-
-
 class CbfQp:
-    """The MathematicalProgram, built once for n obstacles; ``solve`` updates it in place.
+    """The MathematicalProgram, built once for n obstacles; ``solve`` updates it in place."""
 
-    ``predictive`` sizes it for 2n rows: n current, then n predicted.
-    """
-
-    def __init__(self, num_obstacles: int, v_max: float, *, predictive: bool = False):
+    def __init__(self, num_obstacles: int, v_max: float):
         self.v_max = float(v_max)
-        self.predictive = bool(predictive)
-        num_obstacles *= 2 if predictive else 1
         self.prog = MathematicalProgram()
         self.u = self.prog.NewContinuousVariables(2, "u")
         self._cost = self.prog.AddQuadraticCost(np.eye(2), np.zeros(2), self.u, is_convex=True)
@@ -147,10 +119,8 @@ class CbfQp:
         return u, QpStatus.FALLBACK_ESCAPE
 
 
-def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, horizon=0.0):
+def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     """The safe velocity and its status; never NaN.
-
-    ``horizon`` > 0 adds the predicted rows; it needs a ``predictive`` qp.
 
     Each row is scaled to a unit normal (the same constraint in m/s): unscaled
     rows, up to 2 |p - c| long, made Clarabel hit its iteration limit on some
@@ -158,12 +128,6 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, hor
     solver is skipped.
     """
     A, b = cbf_constraints(p, centers, velocities, radii_sum, max(0.0, alpha))
-    if qp.predictive:
-        Ap, bp, _ = predicted_cbf_constraints(p, centers, velocities, radii_sum,
-                                              max(0.0, alpha), horizon)
-        A, b = np.vstack([A, Ap]), np.concatenate([b, bp])
-    elif horizon > 0.0:
-        raise ValueError("a prediction horizon needs CbfQp(..., predictive=True)")
     u_nom = np.asarray(u_nom, float)
     # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
     if not math.isfinite(float(b.sum() + A.sum()) + u_nom[0] + u_nom[1] + alpha):
@@ -191,27 +155,16 @@ class CbfQpController(LeafSystem):
 
     With ``lookahead`` l > 0 the barrier guards p + l [cos psi, sin psi] with
     radii grown by l (pair it with UnicycleCommand's 'lookahead' mode).
-    ``prediction_horizon`` tau adds the predicted rows (0 disables them; None takes
-    CbfParams' default).
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
-                 *, lookahead: float = 0.0, use_obstacle_velocity: bool = True,
-                 prediction_horizon: Optional[float] = None):
+                 *, lookahead: float = 0.0, use_obstacle_velocity: bool = True):
         super().__init__()
-        if prediction_horizon is None:
-            prediction_horizon = CbfParams().prediction_horizon
-        self._horizon = float(prediction_horizon)
-        if not (math.isfinite(self._horizon) and self._horizon >= 0.0):
-            raise ValueError(f"prediction_horizon must be finite and >= 0, got {self._horizon}")
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
         self._lookahead = float(lookahead)
         self._use_obstacle_velocity = use_obstacle_velocity
-        # The predicted rows use c_dot: without obstacle velocities there are none.
-        if not use_obstacle_velocity:
-            self._horizon = 0.0
-        self._qp = CbfQp(len(radii), v_max, predictive=self._horizon > 0.0)
+        self._qp = CbfQp(len(radii), v_max)
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._obstacles = self.DeclareVectorInputPort("obstacle_states", 4 * len(radii))
         self._u_nom = self.DeclareVectorInputPort("u_nom", 2)
@@ -235,8 +188,7 @@ class CbfQpController(LeafSystem):
         p = np.asarray(x[:2], float)
         if self._lookahead > 0.0:
             p = p + self._lookahead * np.array([math.cos(x[2]), math.sin(x[2])])
-        u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum, alpha,
-                                 self._horizon)
+        u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum, alpha)
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
 
     def _calc_u_safe(self, context, output: BasicVector):
