@@ -4,9 +4,11 @@ Everything is plain SceneGraph geometry (no MultibodyPlant). The robot and each 
 own a frame, posed by :class:`ScenePoseSource`; static obstacles and the environment are anchored
 in the world. The robot and the obstacles carry illustration, perception (phong diffuse + label)
 and proximity properties. Each environment part has its own proximity primitive; for drawing,
-the boxes of one colour are merged into one mesh (half the warehouse's render time). The warehouse
-leaves the course rectangle (:data:`COURSE_X`, :data:`COURSE_Y`) free: its racks, pallets and
-boxes stand outside it, only flat floor paint lies inside.
+the parts of one colour are merged into one mesh (illustration), and the camera gets the whole
+environment as one textured mesh without the faces it can never see (perception): one draw call
+instead of ~35, a third less render time. The warehouse leaves the course rectangle
+(:data:`COURSE_X`, :data:`COURSE_Y`) free: its racks, pallets and boxes stand outside it, only
+flat floor paint lies inside.
 
 Render labels: obstacle j is ``OBSTACLE_LABEL_BASE + j``, the robot ``ROBOT_LABEL``, the
 environment ``ENVIRONMENT_LABEL``.
@@ -79,6 +81,7 @@ class Part:
     X_WG: RigidTransform
     rgba: tuple[float, float, float, float]
     on_floor: bool = False      # floor or paint: kept out of collision checks
+    drawn: bool = True          # False: left out of the camera image
 
 
 @dc.dataclass
@@ -139,7 +142,7 @@ WAREHOUSE_LIGHTING = Lighting(
                        intensity=0.5),
         LightParameter(type="directional", frame="camera", intensity=0.4),
     ),
-    clear_color=(0.18, 0.18, 0.20),
+    clear_color=(0.0, 0.0, 0.0),  # the ceiling (see _walls)
 )
 
 _CARDBOARD = ((0.70, 0.53, 0.33), (0.62, 0.46, 0.29), (0.78, 0.63, 0.43), (0.55, 0.42, 0.28))
@@ -215,7 +218,9 @@ def _walls() -> list[Part]:
         _box("wall_right", (sx, t, h), [cx, y0 - t / 2, h / 2], upper),
         _box("wall_far", (t, sy, h), [x1 + t / 2, cy, h / 2], upper),
         _box("wall_back", (t, sy, h), [x0 - t / 2, cy, h / 2], upper),
-        _box("ceiling", (sx + 2 * t, sy + 2 * t, t), [cx, cy, h + t / 2], (0.28, 0.28, 0.30, 1)),
+        # Unlit from below: the black clear colour draws it for free.
+        dc.replace(_box("ceiling", (sx + 2 * t, sy + 2 * t, t), [cx, cy, h + t / 2],
+                        (0.28, 0.28, 0.30, 1)), drawn=False),
         # Painted dado band along the walls' feet.
         _box("band_left", (sx, 0.02, 1.2), [cx, y1 - 0.01, 0.6], lower),
         _box("band_right", (sx, 0.02, 1.2), [cx, y0 + 0.01, 0.6], lower),
@@ -304,6 +309,11 @@ def warehouse_parts(seed: int = 7) -> list[Part]:
     return parts
 
 
+# Where the camera can be (x range, y range): the floor free of racks.
+EYE_REGION = {"toy": ((-40.0, 50.0), (-40.0, 40.0)),
+              "warehouse": (WAREHOUSE_X, (-RACK_Y[0], RACK_Y[0]))}
+
+
 def environment_parts(env: str) -> list[Part]:
     if env == "toy":
         return toy_parts()
@@ -348,60 +358,169 @@ def _register(scene_graph, source_id, frame_id, instance) -> GeometryId:
     return scene_graph.RegisterGeometry(source_id, frame_id, instance)
 
 
+def _cube_faces():
+    """Outward normals (6, 3) and corners (6, 4, 3) of the faces of the cube [-1, 1]^3."""
+    normals, corners = [], []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            n, u = sign * np.eye(3)[axis], np.eye(3)[(axis + 1) % 3]
+            w = np.cross(n, u)
+            normals.append(n)
+            corners.append([n + u + w, n - u + w, n - u - w, n + u - w])
+    return np.array(normals), np.array(corners)
+
+
+_CUBE_NORMALS, _CUBE_CORNERS = _cube_faces()
+
+
+def _polygons(part: Part, sides: int = 16) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(vertices, normals, face normal) of each outer face of a box or cylinder part.
+
+    Vertices run counter-clockwise seen from outside; normals has one row for a flat face, one
+    per vertex for a cylinder's side facets (smooth shading). Cylinders get ``sides`` facets.
+    """
+    R, c = part.X_WG.rotation().matrix(), part.X_WG.translation()
+    if isinstance(part.shape, Box):
+        half = 0.5 * np.array([part.shape.width(), part.shape.depth(), part.shape.height()])
+        vertices = c + (_CUBE_CORNERS * half) @ R.T
+        normals = _CUBE_NORMALS @ R.T
+        return [(vertices[i], normals[i:i + 1], normals[i]) for i in range(6)]
+    if not isinstance(part.shape, Cylinder):
+        raise TypeError(f"{part.name}: only boxes and cylinders can be merged")
+    r, h = part.shape.radius(), 0.5 * part.shape.length()
+    a = 2.0 * math.pi * np.arange(sides + 1) / sides
+    radial = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1) @ R.T
+    axis = R[:, 2] * h
+    faces = []
+    for i in range(sides):
+        ring = radial[[i, i + 1, i + 1, i]]
+        mid = radial[i] + radial[i + 1]
+        faces.append((c + r * ring + axis * [[-1], [-1], [1], [1]], ring,
+                      mid / np.linalg.norm(mid)))
+    for sign in (1.0, -1.0):
+        ring = c + r * radial[:sides][::int(sign)] + sign * axis
+        faces.append((ring, sign * R[:, 2][None, :], sign * R[:, 2]))
+    return faces
+
+
+def _obj_text(faces, texcoords=None) -> str:
+    """OBJ text of polygons (as from :func:`_polygons`), fanned into triangles.
+
+    ``texcoords``: optional (u, v) per polygon.
+    """
+    v_lines, vn_lines, vt_lines, f_lines = [], [], [], []
+    for k, (vertices, normals, _) in enumerate(faces):
+        base, nbase = len(v_lines) + 1, len(vn_lines) + 1
+        v_lines += [f"v {x:.5f} {y:.5f} {z:.5f}" for x, y, z in vertices]
+        vn_lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in normals]
+        t = ""
+        if texcoords is not None:
+            vt_lines.append(f"vt {texcoords[k][0]:.6f} {texcoords[k][1]:.6f}")
+            t = str(len(vt_lines))
+        step = 0 if len(normals) == 1 else 1
+        ref = [f"{base + j}/{t}/{nbase + step * j}" for j in range(len(vertices))]
+        f_lines += [f"f {ref[0]} {ref[j]} {ref[j + 1]}" for j in range(1, len(ref) - 1)]
+    return "\n".join(v_lines + vn_lines + vt_lines + f_lines) + "\n"
+
+
 def boxes_obj(parts: list[Part]) -> str:
     """Wavefront OBJ text of the given box parts, in world coordinates, with face normals."""
-    vertices, normals, faces = [], [], []
+    return _obj_text([face for part in parts for face in _polygons(part)])
+
+
+def _camera_mesh(parts: list[Part], faces_of: dict, eye=None) -> Mesh:
+    """``parts`` (faces in ``faces_of[id(part)]``) as one textured mesh: one draw call.
+
+    Each colour is a texel block of a small palette texture. Floor-level parts keep only their
+    top. With ``eye`` = (lo, hi), faces that no eye point in that box sees from the front are
+    left out (hidden behind their own part), and the rest go nearest first, so that hidden
+    pixels fail the depth test before they are shaded.
+    """
+    from io import BytesIO
+
+    from PIL import Image
+
+    colors = list(dict.fromkeys(part.rgba[:3] for part in parts))
+    cols = math.ceil(math.sqrt(len(colors)))
+    rows = math.ceil(len(colors) / cols)
+    block = 4  # texels per colour and side; faces sample the block's centre
+    palette = np.zeros((rows * block, cols * block, 3), np.uint8)
+    uv = {}
+    for i, color in enumerate(colors):
+        r, q = divmod(i, cols)
+        palette[r * block:(r + 1) * block, q * block:(q + 1) * block] = np.round(
+            255 * np.asarray(color))
+        uv[color] = ((q + 0.5) / cols, 1.0 - (r + 0.5) / rows)
+    faces, texcoords = [], []
     for part in parts:
-        half = 0.5 * np.array([part.shape.width(), part.shape.depth(), part.shape.height()])
-        R, c = part.X_WG.rotation().matrix(), part.X_WG.translation()
-        for axis in range(3):
-            for sign in (-1.0, 1.0):
-                n = np.zeros(3)
-                n[axis] = sign
-                u = np.zeros(3)
-                u[(axis + 1) % 3] = 1.0
-                w = np.cross(n, u)
-                base = len(vertices) + 1
-                # Counter-clockwise seen from outside the face.
-                for corner in (n + u + w, n - u + w, n - u - w, n + u - w):
-                    vertices.append(c + R @ (corner * half))
-                normals.append(R @ n)
-                k = len(normals)
-                faces.append((base, base + 1, base + 2, k))
-                faces.append((base, base + 2, base + 3, k))
-    lines = [f"v {x:.5f} {y:.5f} {z:.5f}" for x, y, z in vertices]
-    lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in normals]
-    lines += [f"f {a}//{k} {b}//{k} {c}//{k}" for a, b, c, k in faces]
-    return "\n".join(lines) + "\n"
+        polys = faces_of[id(part)]
+        if part.on_floor:
+            polys = [f for f in polys if f[2][2] > 0.5]
+        faces += polys
+        texcoords += [uv[part.rgba[:3]]] * len(polys)
+    order = np.arange(len(faces))
+    if eye is not None:
+        lo, hi = eye
+        n = np.array([f[2] for f in faces])
+        seen = np.maximum(n * lo, n * hi).sum(axis=1) - np.einsum(
+            "ij,ij->i", n, np.array([f[0][0] for f in faces])) > 1e-6
+        centres = np.array([f[0].mean(axis=0) for f in faces])
+        gap = np.linalg.norm(np.clip(centres, lo, hi) - centres, axis=1)
+        order = order[seen][np.argsort(gap[seen], kind="stable")]
+    obj = "mtllib env.mtl\nusemtl env\n" + _obj_text([faces[i] for i in order],
+                                                     [texcoords[i] for i in order])
+    png = BytesIO()
+    Image.fromarray(palette).save(png, format="PNG")
+    mtl = "newmtl env\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nmap_Kd env.png\n"
+    return Mesh(InMemoryMesh(mesh_file=MemoryFile(obj, ".obj", "environment.obj"),
+                             supporting_files={"env.mtl": MemoryFile(mtl, ".mtl", "env.mtl"),
+                                               "env.png": MemoryFile(png.getvalue(), ".png",
+                                                                     "env.png")}))
 
 
-def _register_environment(scene_graph, source_id, parts: list[Part]) -> list[GeometryId]:
+def _register_environment(scene_graph, source_id, parts: list[Part],
+                          eye=None) -> list[GeometryId]:
     """Register ``parts``; returns the ids of the floor-level ones.
 
-    Each part gets its own primitive for proximity. For drawing, boxes of one colour are merged
-    into one mesh (illustration + perception), which halves the warehouse's render time; other
-    parts carry all three roles themselves.
+    Each part gets its own primitive for proximity. For drawing, the parts of one colour form
+    one mesh (illustration), and the camera gets them all as one mesh (perception), culled to
+    what an eye in the box ``eye`` = (lo, hi) can see when given: 1 draw call instead of ~35.
     """
-    by_color: dict[tuple, list[Part]] = {}
-    for part in parts:
-        if isinstance(part.shape, Box):
-            by_color.setdefault(part.rgba, []).append(part)
-    merged = {id(p) for group in by_color.values() if len(group) > 1 for p in group}
     floor_ids = []
     for part in parts:
         instance = _instance(part.name, part.shape, part.X_WG, part.rgba, ENVIRONMENT_LABEL,
-                             visual=id(part) not in merged)
+                             visual=False)
         gid = _register(scene_graph, source_id, None, instance)
         if part.on_floor:
             floor_ids.append(gid)
+    faces_of = {id(part): _polygons(part) for part in parts}
+    by_color: dict[tuple, list[Part]] = {}
+    for part in parts:
+        by_color.setdefault(part.rgba, []).append(part)
     for k, (rgba, group) in enumerate(by_color.items()):
-        if len(group) > 1:
-            name = f"environment_visual{k}"
-            mesh = Mesh(InMemoryMesh(mesh_file=MemoryFile(boxes_obj(group), ".obj", name)))
-            _register(scene_graph, source_id, None,
-                      _instance(name, mesh, RigidTransform(), rgba, ENVIRONMENT_LABEL,
-                                proximity=False))
+        name = f"environment_visual{k}"
+        obj = _obj_text([f for part in group for f in faces_of[id(part)]])
+        instance = GeometryInstance(RigidTransform(), Mesh(InMemoryMesh(
+            mesh_file=MemoryFile(obj, ".obj", name))), name)
+        instance.set_illustration_properties(_visual_properties(rgba, ENVIRONMENT_LABEL)[0])
+        _register(scene_graph, source_id, None, instance)
+    drawn = [part for part in parts if part.drawn]
+    if drawn:
+        instance = GeometryInstance(RigidTransform(), _camera_mesh(drawn, faces_of, eye),
+                                    "environment_camera")
+        perception = PerceptionProperties()
+        perception.AddProperty("label", "id", RenderLabel(ENVIRONMENT_LABEL))
+        instance.set_perception_properties(perception)
+        _register(scene_graph, source_id, None, instance)
     return floor_ids
+
+
+def _eye_box(env: str, camera: CameraParams | None):
+    """(lo, hi) corners of where the camera can be: over the free floor, at its mount height."""
+    if camera is None:
+        return None
+    (x0, x1), (y0, y1) = EYE_REGION[env]
+    return np.array([x0, y0, camera.mount_height]), np.array([x1, y1, camera.mount_height])
 
 
 def robot_body_height(camera: CameraParams | None) -> float:
@@ -447,7 +566,7 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
         obstacle_ids.append(_register(scene_graph, source_id, frame, _instance(
             f"obstacle_{name}", shape, X, rgba, OBSTACLE_LABEL_BASE + j)))
 
-    floor_ids = _register_environment(scene_graph, source_id, parts)
+    floor_ids = _register_environment(scene_graph, source_id, parts, _eye_box(env, camera))
     # Bodies resting on the floor touch it: keep floor and paint out of collision queries.
     movers = robot_ids + [obstacle_ids[j] for j, _ in moving_frames]
     scene_graph.collision_filter_manager().Apply(

@@ -44,6 +44,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from alphaadj_drake.models.base import RiskModel, RiskQuery, RiskResult, safe_estimate
 from alphaadj_drake.models.prompt import controller_context
 from alphaadj_drake.params import CONTROL_DT, LatencyParams, QueryParams
+from alphaadj_drake.systems.egocentric_camera import rgb_from_image
 from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
 
 NEVER = -math.inf
@@ -225,7 +226,7 @@ class AsyncRiskEstimator(LeafSystem):
     def _make_query(self, context, t: float) -> RiskQuery:
         image = None
         if self.needs_image:
-            image = np.array(self.GetInputPort("image").Eval(context).data[:, :, :3])
+            image = rgb_from_image(self.GetInputPort("image").Eval(context))
         x = self.GetInputPort("robot_state").Eval(context)
         centers, velocities = unpack_obstacle_states(
             self.GetInputPort("obstacle_states").Eval(context))
