@@ -124,6 +124,16 @@ def motion_kind(ob: Obstacle) -> str:
     return {Static: "static", SinusoidY: "sinusoid", Linear: "linear"}[type(ob.motion)]
 
 
+def peak_speed(ob: Obstacle) -> float:
+    """The obstacle's highest speed over time (m/s)."""
+    m = ob.motion
+    if isinstance(m, SinusoidY):
+        return abs(m.amplitude * m.omega)
+    if isinstance(m, Linear):
+        return float(np.hypot(*m.velocity))
+    return 0.0
+
+
 # ---- SceneGraph cross-check ---------------------------------------------------------------
 class SceneGraphDistances:
     """Signed robot-obstacle distances from SceneGraph for given (pose, obstacle states)."""
@@ -233,6 +243,7 @@ class LayoutResult:
     wall_s: float
     collision: Optional[dict] = None   # analysis of a collision, when there is one
     error: Optional[str] = None
+    fast_mover: bool = False           # an obstacle's peak speed exceeds the robot's v_max
 
 
 def collision_analysis(traj: dict, scenario: Scenario, robot_radius: float,
@@ -306,7 +317,8 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
         min_h=float(np.min(traj["h_min"])), qp_fail_steps=int(np.sum(status != 0.0)),
         qp_status_counts={int(s): int(c) for s, c in Counter(status.tolist()).items()},
         vlm_valid=m["vlm_valid"], stale_fraction=m["stale_fraction"], xcheck=xcheck,
-        wall_s=time.perf_counter() - started, collision=collision)
+        wall_s=time.perf_counter() - started, collision=collision,
+        fast_mover=any(peak_speed(ob) > params.cbf.v_max for ob in scenario.obstacles))
 
 
 def _run_one(seed: int, options: dict) -> LayoutResult:
@@ -369,11 +381,20 @@ def summarize(results: Sequence[LayoutResult]) -> dict:
     collisions = [r for r in ok if r.outcome == "collision"]
     pairs = sum(r.xcheck.pairs for r in ok)
     disagree = sum(r.xcheck.sign_disagreements for r in ok)
+    slow = [r for r in ok if not r.fast_mover]
+
+    def rate(group):
+        return sum(r.outcome == "collision" for r in group) / len(group) if group else math.nan
+
     return {
         "layouts": len(results),
         "errors": [r.seed for r in results if r.outcome == "error"],
         "outcomes": dict(Counter(r.outcome for r in results)),
         "collision_rate": len(collisions) / len(ok) if ok else math.nan,
+        # Split: a reactive filter cannot outrun an obstacle faster than the robot.
+        "layouts_movers_within_v_max": len(slow),
+        "collision_rate_movers_within_v_max": rate(slow),
+        "collision_rate_with_faster_mover": rate([r for r in ok if r.fast_mover]),
         "collision_seeds": [r.seed for r in collisions],
         "qp_failure_step_rate": (sum(r.qp_fail_steps for r in ok) / steps) if steps else math.nan,
         "qp_failure_rollout_rate": (sum(r.qp_fail_steps > 0 for r in ok) / len(ok)
@@ -401,6 +422,9 @@ def format_summary(s: dict) -> str:
         f"{s['moving_share']:.2f}",
         f"collision rate: {s['collision_rate']:.4f}  ({len(s['collision_seeds'])} layouts"
         + (f": seeds {s['collision_seeds']}" if s["collision_seeds"] else "") + ")",
+        f"  layouts whose obstacles never outpace the robot ({s['layouts_movers_within_v_max']}):"
+        f" {s['collision_rate_movers_within_v_max']:.4f}; with a faster mover: "
+        f"{s['collision_rate_with_faster_mover']:.4f}",
         f"QP-failure rate: {s['qp_failure_step_rate']:.5f} of steps, "
         f"{s['qp_failure_rollout_rate']:.4f} of rollouts; status counts "
         f"{s['qp_status_counts']} (0 solved, 1 brake, 2 escape, 3 bad input)",
