@@ -41,7 +41,7 @@ def qp_step(samples: int, n: int = 4):
         t_qp.append(t1 - t0)
         t_exact.append(t2 - t1)
         # Where u_nom is infeasible the program is solved; elsewhere u_nom is returned.
-        binding.append(np.hypot(*u_nom) > 0.5 or bool(np.any(A @ u_nom < b)))
+        binding.append(np.hypot(*u_nom) > qp.v_max * (1 + 1e-9) or bool(np.any(A @ u_nom < b)))
     return np.array(t_qp) * 1e6, np.array(t_exact) * 1e6, np.array(binding)
 
 

@@ -161,3 +161,17 @@ def test_infeasible_fallback_minimises_the_violation_of_all_barriers():
     flee = np.array([V_MAX, 0.0])
     assert (b[1] - A[1] @ u) < (b[1] - A[1] @ flee), "it violates the static barrier less"
     assert np.linalg.norm(u) <= V_MAX + 1e-9
+
+
+def test_feasible_nominal_is_returned_as_the_optimum_even_one_ulp_over_v_max():
+    qp = CbfQp(1, V_MAX)
+    center, vel, r = [[3.0, 0.0]], [[0.0, 0.0]], [0.8]
+    u_nom = np.array([0.0, V_MAX * (1 + 4e-16)])   # the nominal's own cap, rounded up
+    u, status = solve_cbf_qp(qp, [0.0, 0.0], u_nom, center, vel, r, 1.0)
+    assert status == QpStatus.SOLVED and np.hypot(*u) <= V_MAX
+    np.testing.assert_allclose(u, u_nom, rtol=1e-12)
+    # A nominal that breaks the barrier is projected, not passed through.
+    A, b = cbf_constraints([0.0, 0.0], center, vel, r, 0.05)
+    u, status = solve_cbf_qp(qp, [0.0, 0.0], [V_MAX, 0.0], center, vel, r, 0.05)
+    assert status == QpStatus.SOLVED and A[0] @ [V_MAX, 0.0] < b[0]
+    assert A[0] @ u >= b[0] - 1e-6 and u[0] < V_MAX - 0.1

@@ -124,3 +124,20 @@ def test_obstacle_motion_follows_the_scenario_equations():
         for j, ob in enumerate(obstacles):
             np.testing.assert_allclose(obstacle_center(ob, t), expected_c[j], atol=1e-12)
             np.testing.assert_allclose(obstacle_velocity(ob, t), expected_v[j], atol=1e-12)
+
+
+def test_obstacle_motion_packed_matches_states_also_when_static():
+    from alphaadj_drake.scenarios.schema import Obstacle, ObstacleMotion, SinusoidY
+    # omega = 0 with a phase: a static obstacle displaced by A sin(phase).
+    still = [Obstacle(center=[3.0, 0.0], motion=SinusoidY(amplitude=1.0, omega=0.0, phase=1.0)),
+             Obstacle(center=[1.0, 2.0])]
+    moving = still + [Obstacle(center=[5.0, 0.0], motion=SinusoidY(amplitude=1.2, omega=0.55))]
+    for obstacles, static in ((still, True), (moving, False)):
+        motion = ObstacleMotion(obstacles)
+        assert motion.static is static
+        for t in (0.0, 2.0, 9.5):
+            centers, velocities = motion.states(t)
+            packed = motion.packed(t).reshape(-1, 4)
+            np.testing.assert_allclose(packed[:, :2], centers, atol=1e-12)
+            np.testing.assert_allclose(packed[:, 2:], velocities, atol=1e-12)
+        assert motion.packed(0.0)[1] == pytest.approx(math.sin(1.0))

@@ -102,9 +102,10 @@ def test_peak_speed_of_each_motion():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "finding: random layouts collide (10.5% of 200 with AlphaAdj after the relaxed-QP fallback, "
-    "11.7% of 1000 before it): movers faster than v_max, and the heading-mode unicycle turning "
-    "in place. Seeds and analysis: the issue notes, benchmarks/monte_carlo.py"))
+    "finding: random layouts collide (10.3% of 1000 with AlphaAdj + embedded; 1.7% of the 603 "
+    "whose movers never outpace v_max, 23% of the others): movers faster than v_max, and the "
+    "heading-mode unicycle turning in place. Seeds and analysis: the issue notes, "
+    "benchmarks/monte_carlo.py"))
 def test_no_layout_collides(batch):
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}

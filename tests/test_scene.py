@@ -277,3 +277,17 @@ def test_render_cli_bad_input_is_a_clear_error(tmp_path, capsys, argv, message):
     assert rc == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("pitch", [8.0, -20.0])
+def test_culling_hidden_faces_keeps_the_warehouse_image(renderers, pitch):
+    """The culled camera mesh renders what the full one does, anywhere in the building."""
+    camera = CameraParams(pitch_down_deg=pitch)
+    culled = FrameRenderer(target_scenario(), "warehouse", camera)
+    full = FrameRenderer(target_scenario(), "warehouse", camera, cull_hidden_faces=False)
+    # Course poses, the rack band, the corridor behind a rack, facing walls and racks.
+    for pose in ([0.0, 0.0, 0.0], [8.0, 2.5, 1.6], [3.0, 4.5, -1.6], [15.0, -6.5, 2.0],
+                 [-6.0, 0.0, 3.1], [20.0, 6.0, -2.4]):
+        a, b = culled.render(pose).astype(int), full.render(pose).astype(int)
+        differ = np.abs(a - b).max(axis=2) > 24
+        assert differ.mean() < 0.01, (pose, differ.mean())

@@ -218,7 +218,7 @@ def _walls() -> list[Part]:
         _box("wall_right", (sx, t, h), [cx, y0 - t / 2, h / 2], upper),
         _box("wall_far", (t, sy, h), [x1 + t / 2, cy, h / 2], upper),
         _box("wall_back", (t, sy, h), [x0 - t / 2, cy, h / 2], upper),
-        # Unlit from below: the black clear colour draws it for free.
+        # Unlit from below unless the camera looks up: the black clear colour draws it for free.
         dc.replace(_box("ceiling", (sx + 2 * t, sy + 2 * t, t), [cx, cy, h + t / 2],
                         (0.28, 0.28, 0.30, 1)), drawn=False),
         # Painted dado band along the walls' feet.
@@ -309,9 +309,9 @@ def warehouse_parts(seed: int = 7) -> list[Part]:
     return parts
 
 
-# Where the camera can be (x range, y range): the floor free of racks.
+# Where the camera can be (x range, y range): anywhere inside the building.
 EYE_REGION = {"toy": ((-40.0, 50.0), (-40.0, 40.0)),
-              "warehouse": (WAREHOUSE_X, (-RACK_Y[0], RACK_Y[0]))}
+              "warehouse": (WAREHOUSE_X, WAREHOUSE_Y)}
 
 
 def environment_parts(env: str) -> list[Part]:
@@ -424,7 +424,7 @@ def _obj_text(faces, texcoords=None) -> str:
 
 
 def boxes_obj(parts: list[Part]) -> str:
-    """Wavefront OBJ text of the given box parts, in world coordinates, with face normals."""
+    """Wavefront OBJ text of the given box and cylinder parts, in world coordinates, with normals."""
     return _obj_text([face for part in parts for face in _polygons(part)])
 
 
@@ -478,8 +478,8 @@ def _camera_mesh(parts: list[Part], faces_of: dict, eye=None) -> Mesh:
                                                                      "env.png")}))
 
 
-def _register_environment(scene_graph, source_id, parts: list[Part],
-                          eye=None) -> list[GeometryId]:
+def _register_environment(scene_graph, source_id, parts: list[Part], eye=None, *,
+                          camera: bool = True) -> list[GeometryId]:
     """Register ``parts``; returns the ids of the floor-level ones.
 
     Each part gets its own primitive for proximity. For drawing, the parts of one colour form
@@ -505,7 +505,7 @@ def _register_environment(scene_graph, source_id, parts: list[Part],
         instance.set_illustration_properties(_visual_properties(rgba, ENVIRONMENT_LABEL)[0])
         _register(scene_graph, source_id, None, instance)
     drawn = [part for part in parts if part.drawn]
-    if drawn:
+    if drawn and camera:
         instance = GeometryInstance(RigidTransform(), _camera_mesh(drawn, faces_of, eye),
                                     "environment_camera")
         perception = PerceptionProperties()
@@ -533,12 +533,18 @@ def robot_body_height(camera: CameraParams | None) -> float:
 def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_radius: float,
               camera: CameraParams | None, meshcat=None,
               scene_graph: SceneGraph | None = None,
-              source_name: str = "alphaadj_scene") -> SceneHandles:
+              source_name: str = "alphaadj_scene",
+              cull_hidden_faces: bool = True) -> SceneHandles:
     """Register the robot, the scenario's obstacles and ``env`` with SceneGraph.
 
     The caller connects ``handles.pose_source``'s ``robot_state`` and ``obstacle_states`` inputs.
+    ``cull_hidden_faces`` drops the environment faces no camera inside the building can see
+    (the same image, cheaper); False keeps them all.
     """
     parts = environment_parts(env)
+    if camera is not None and camera.pitch_down_deg < 0.0:
+        # Looking up, the camera's headlight lights the ceiling: draw every part.
+        parts = [dc.replace(part, drawn=True) for part in parts]
     if not (math.isfinite(robot_radius) and robot_radius > 0.0):
         raise ValueError(f"robot_radius must be a finite number > 0, got {robot_radius!r}")
     if scene_graph is None:
@@ -566,7 +572,9 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
         obstacle_ids.append(_register(scene_graph, source_id, frame, _instance(
             f"obstacle_{name}", shape, X, rgba, OBSTACLE_LABEL_BASE + j)))
 
-    floor_ids = _register_environment(scene_graph, source_id, parts, _eye_box(env, camera))
+    eye = _eye_box(env, camera) if cull_hidden_faces else None
+    floor_ids = _register_environment(scene_graph, source_id, parts, eye,
+                                      camera=camera is not None)
     # Bodies resting on the floor touch it: keep floor and paint out of collision queries.
     movers = robot_ids + [obstacle_ids[j] for j, _ in moving_frames]
     scene_graph.collision_filter_manager().Apply(
@@ -603,13 +611,13 @@ class FrameRenderer:
     """Renders single egocentric frames of a scenario, reusing one diagram and context."""
 
     def __init__(self, scenario: Scenario, env: str, camera_params: CameraParams | None = None,
-                 *, robot_radius: float = 0.30):
+                 *, robot_radius: float = 0.30, cull_hidden_faces: bool = True):
         self.scenario = scenario
         self.env = env
         self.camera_params = camera_params if camera_params is not None else CameraParams()
         builder = DiagramBuilder()
         self._handles = add_scene(builder, scenario, env, robot_radius=robot_radius,
-                                  camera=self.camera_params)
+                                  camera=self.camera_params, cull_hidden_faces=cull_hidden_faces)
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
         src = self._handles.pose_source

@@ -243,7 +243,7 @@ class LayoutResult:
     wall_s: float
     collision: Optional[dict] = None   # analysis of a collision, when there is one
     error: Optional[str] = None
-    fast_mover: bool = False           # an obstacle's peak speed exceeds the robot's v_max
+    fast_mover: bool = False           # an obstacle's peak speed exceeds cbf.v_max
 
 
 def collision_analysis(traj: dict, scenario: Scenario, robot_radius: float,

@@ -169,7 +169,7 @@ class ObstacleMotion:
                 self.linear_v[j] = m.velocity
 
         self.static = not (np.any(self.amp * self.omega) or np.any(self.linear_v))
-        self._static_packed = np.hstack([self.c0, np.zeros((n, 2))]).reshape(-1)
+        self._static_packed = np.concatenate(self.states(0.0), axis=1).reshape(-1)
 
     def packed(self, t: float) -> np.ndarray:
         """[cx, cy, vx, vy] per obstacle at time t, as one 4n vector."""

@@ -6,12 +6,11 @@
 
 Solved by Clarabel. An infeasible or failed solve, or non-finite inputs, never
 produce NaN: the controller takes the fallback and reports it on ``qp_status``.
+Both programs take the rows scaled to unit normals (approach speeds, m/s).
 The fallback is the relaxed program, built once beside the first: each
-barrier row, normalised to an approach speed (m/s), gets a slack s_j >= 0
-weighted by RELAXED_SLACK_WEIGHT, so u violates the barriers as little as it
-can, all obstacles at once. A degenerate row (zero distance) or a failed
-relaxed solve brakes.
-
+barrier row gets a slack s_j >= 0 weighted by RELAXED_SLACK_WEIGHT, so u
+violates the barriers as little as it can, all obstacles at once. A
+degenerate row (zero distance) or a failed relaxed solve brakes.
 """
 
 from __future__ import annotations
@@ -96,13 +95,8 @@ class CbfQp:
             return None, QpStatus.FALLBACK_BRAKE
         return u, QpStatus.SOLVED
 
-    def solve_relaxed(self, u_nom, A, b, degenerate):
-        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (0, FALLBACK_BRAKE).
-
-        A, b as in ``solve``; ``degenerate`` marks rows whose normal was zero (zero distance).
-        """
-        if np.any(degenerate & (b > 0.0)):
-            return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
+    def solve_relaxed(self, u_nom, A, b):
+        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (0, FALLBACK_BRAKE)."""
         q = np.zeros(len(self._relaxed_vars))
         q[:2] = -np.asarray(u_nom, float)
         self._relaxed_cost.evaluator().UpdateCoefficients(self._relaxed_Q, q, 0.0,
@@ -132,16 +126,20 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
     if not math.isfinite(float(b.sum() + A.sum()) + u_nom[0] + u_nom[1] + alpha):
         return np.zeros(2), QpStatus.BAD_INPUT
-    if math.hypot(u_nom[0], u_nom[1]) <= qp.v_max and bool(np.all(A @ u_nom >= b)):
-        return u_nom.copy(), QpStatus.SOLVED
+    speed_nom = math.hypot(u_nom[0], u_nom[1])
+    # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
+    if speed_nom <= qp.v_max * (1.0 + 1e-9) and bool(np.all(A @ u_nom >= b)):
+        return u_nom * min(1.0, qp.v_max / max(speed_nom, 1e-300)), QpStatus.SOLVED
     norms = np.hypot(A[:, 0], A[:, 1])
     degenerate = norms < 1e-9
+    if np.any(degenerate & (b > 0.0)):
+        return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
     scale = 1.0 / np.where(degenerate, 1.0, norms)
     A = A * scale[:, None]
     b = b * scale
     u, status = qp.solve(u_nom, A, b)
     if u is None:
-        u, status = qp.solve_relaxed(u_nom, A, b, degenerate)
+        u, status = qp.solve_relaxed(u_nom, A, b)
     # Clarabel's tolerance can put ||u|| a hair above v_max.
     speed = math.hypot(u[0], u[1])
     if speed > qp.v_max:

@@ -51,7 +51,7 @@ def step_differential_drive(x: np.ndarray, command: np.ndarray, p: RobotParams,
 
 
 class DifferentialDriveRobot(LeafSystem):
-    """Input ``command`` (v, omega); discrete state [x, y, psi, v, omega] updated at 60 Hz.
+    """Input ``command`` (v, omega); discrete state (x, y, psi) and (v, omega), updated at 60 Hz.
 
     Outputs ``state`` (x, y, psi), ``velocity`` (v, omega) and ``planar_velocity``
     (world-frame xdot, ydot). It starts at rest.
