@@ -10,6 +10,7 @@ condition is dh/dt >= -alpha * h with h in m^2).
 
 import dataclasses as dc
 import math
+from typing import Optional
 
 CONTROL_RATE_HZ = 60.0
 CONTROL_DT = 1.0 / CONTROL_RATE_HZ
@@ -195,19 +196,35 @@ class QueryParams:
                 f"query.every_n_steps must be an int >= 1, got {self.every_n_steps!r}")
 
 
+DEFAULT_IMAGE_SIZE = (320, 240)    # (width, height) of a frame when nothing else asks
+
+
 @dc.dataclass
 class CameraParams:
-    width: int = 320
-    height: int = 240
+    # None: the risk backend's preferred frame size (RiskModel.image_size), else DEFAULT_IMAGE_SIZE.
+    width: Optional[int] = None
+    height: Optional[int] = None
     fov_y_deg: float = 60.0
     mount_height: float = 0.45      # m above the floor
     mount_forward: float = 0.20     # m ahead of the base centre
     pitch_down_deg: float = 8.0
 
+    def resolved(self, preferred: Optional[tuple] = None) -> "CameraParams":
+        """A copy with width and height set: as given, else ``preferred`` (width, height), else
+        DEFAULT_IMAGE_SIZE."""
+        if self.width is not None:
+            return self
+        width, height = preferred or DEFAULT_IMAGE_SIZE
+        return dc.replace(self, width=int(width), height=int(height))
+
     def validate(self) -> None:
+        if (self.width is None) != (self.height is None):
+            raise ValueError("camera.width and camera.height: set both or neither (neither: the "
+                             f"risk backend's frame size), got {self.width!r} x {self.height!r}")
         for name in ("width", "height"):
             v = getattr(self, name)
-            if not isinstance(v, int) or not 16 <= v <= 4096:
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool)
+                                  or not 16 <= v <= 4096):
                 raise ValueError(f"camera.{name} must be an int in [16, 4096], got {v!r}")
         require_finite("camera", "fov_y_deg", self.fov_y_deg, low=1.0, high=170.0)
         require_finite("camera", "mount_height", self.mount_height, low=0.0, low_open=True)

@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from alphaadj_drake.params import CameraParams
+from alphaadj_drake.params import DEFAULT_IMAGE_SIZE, CameraParams
 from alphaadj_drake.scenarios.schema import BUILTIN_SCENARIOS, ENVIRONMENTS, load_scenario
 
 
@@ -23,8 +23,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "PSI"), default=None,
                         help="robot pose in m, m, rad (default: the scenario's start)")
     parser.add_argument("--out", required=True, metavar="FILE.png", help="output PNG file")
-    parser.add_argument("--width", type=int, default=CameraParams.width)
-    parser.add_argument("--height", type=int, default=CameraParams.height)
+    parser.add_argument("--width", type=int, default=DEFAULT_IMAGE_SIZE[0])
+    parser.add_argument("--height", type=int, default=DEFAULT_IMAGE_SIZE[1])
     parser.add_argument("--fov", type=float, default=CameraParams.fov_y_deg,
                         help="vertical field of view in degrees")
     return parser

@@ -111,3 +111,53 @@ def test_renderer_rejects_bad_pose(target_toy):
         target_toy.render([0.0, 0.0])
     with pytest.raises(ValueError, match="pose"):
         target_toy.render([0.0, float("nan"), 0.0])
+
+
+class _FrameSize:
+    """Records the size of the frames a backend is sent."""
+
+    def __init__(self, image_size):
+        from alphaadj_drake.models.base import RiskModel, RiskResult
+
+        class Backend(RiskModel):
+            name, needs_image = "frame-size", True
+
+            def estimate(inner, query):
+                self.shapes.append(query.image.shape)
+                return RiskResult.ok(0.1)
+
+        Backend.image_size = image_size
+        self.shapes, self.backend = [], Backend()
+
+
+@pytest.mark.parametrize("preferred, camera, expected", [
+    ((192, 144), CameraParams(), (144, 192, 3)),                    # the backend's size
+    (None, CameraParams(), (240, 320, 3)),                          # the default size
+    ((192, 144), CameraParams(width=160, height=120), (120, 160, 3)),  # the user's size wins
+])
+def test_camera_renders_at_the_backend_size_unless_set(preferred, camera, expected):
+    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+    from alphaadj_drake.params import AlphaAdjParams
+    from alphaadj_drake.scenarios.schema import load_scenario
+
+    sized = _FrameSize(preferred)
+    scenario = load_scenario("frontal")
+    scenario.max_steps = 70
+    run_rollout(RolloutConfig(scenario=scenario, params=AlphaAdjParams(camera=camera)),
+                risk_model=sized.backend)
+    assert sized.shapes and set(sized.shapes) == {expected}
+
+
+def test_embedded_backend_reads_twice_its_input_size():
+    from alphaadj_drake.models.embedded import INPUT_H, INPUT_W, EmbeddedRiskModel
+    assert EmbeddedRiskModel.image_size == (2 * INPUT_W, 2 * INPUT_H)
+    assert CameraParams().resolved(EmbeddedRiskModel.image_size).width == 2 * INPUT_W
+
+
+@pytest.mark.parametrize("width, height, message", [
+    (320, None, "set both or neither"), (None, 240, "set both or neither"),
+    (8, 240, "camera.width must be an int"), (320, 2.5, "camera.height must be an int"),
+])
+def test_camera_size_validation_names_the_field(width, height, message):
+    with pytest.raises(ValueError, match=message):
+        CameraParams(width=width, height=height).validate()

@@ -185,7 +185,7 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
     scene = None
     if with_scene or (with_scene is None and (estimator.needs_image or meshcat is not None)):
         from alphaadj_drake.diagrams.scene import add_scene
-        camera = params.camera if estimator.needs_image else None
+        camera = params.camera.resolved(risk_model.image_size) if estimator.needs_image else None
         scene = add_scene(b, scenario, env, robot_radius=params.robot.radius, camera=camera,
                           meshcat=meshcat)
         b.Connect(state, scene.pose_source.GetInputPort("robot_state"))

@@ -614,7 +614,7 @@ class FrameRenderer:
                  *, robot_radius: float = 0.30, cull_hidden_faces: bool = True):
         self.scenario = scenario
         self.env = env
-        self.camera_params = camera_params if camera_params is not None else CameraParams()
+        self.camera_params = (camera_params or CameraParams()).resolved()
         builder = DiagramBuilder()
         self._handles = add_scene(builder, scenario, env, robot_radius=robot_radius,
                                   camera=self.camera_params, cull_hidden_faces=cull_hidden_faces)

@@ -65,6 +65,9 @@ class RiskModel(abc.ABC):
 
     name: str = "risk-model"
     needs_image: bool = True
+    # (width, height) of the frames this backend reads best; the camera renders at it unless
+    # camera.width/height are set. None: the camera's default size.
+    image_size: Optional[tuple] = None
 
     @abc.abstractmethod
     def estimate(self, query: RiskQuery) -> RiskResult:

@@ -225,7 +225,7 @@ def make_risk_data(frames: int, seed: int, out_dir, *, poses_per_scene: int = PO
     out_dir.mkdir(parents=True, exist_ok=True)
     if any(out_dir.glob("shard_*.npz")):
         raise ValueError(f"out dir {str(out_dir)!r} already holds shards; choose an empty folder")
-    camera = camera or CameraParams()
+    camera = (camera or CameraParams()).resolved()
     counts = [min(poses_per_scene, frames - k) for k in range(0, frames, poses_per_scene)]
     scenes = list(enumerate(counts))
     chunks = [scenes[i:i + scenes_per_shard] for i in range(0, len(scenes), scenes_per_shard)]

@@ -251,7 +251,7 @@ def measure_latency(weights, repeats: int = 200) -> dict:
 
 def camera_half_fov_deg(camera: CameraParams | None = None) -> float:
     """Horizontal half field of view of the default camera, degrees."""
-    c = camera or CameraParams()
+    c = (camera or CameraParams()).resolved()
     return math.degrees(math.atan(math.tan(math.radians(c.fov_y_deg) / 2) * c.width / c.height))
 
 
