@@ -45,6 +45,7 @@ class SlowOracle(OracleRiskModel):
     """The oracle, taking ``sleep_s`` of wall time per answer."""
 
     name = "slow-oracle"
+    runs_inline = False   # a slow backend belongs on the worker thread: the block waits for it
 
     def __init__(self, sleep_s):
         self.sleep_s = sleep_s

@@ -172,3 +172,29 @@ def test_wall_mode_survives_the_http_server_dying_mid_run():
     late = t["t"] > 2.0 + 0.5 + p.fusion.t_stale + 0.5
     assert late.any() and np.all(t["stale"][late] == 1.0)
     np.testing.assert_array_equal(t["alpha_final"][late], t["alpha_cap_hard"][late])
+
+
+class _ThreadRecorder(OracleRiskModel):
+    def __init__(self, inline):
+        self.runs_inline, self.threads = inline, set()
+
+    def estimate(self, query):
+        self.threads.add(threading.current_thread() is threading.main_thread())
+        return super().estimate(query)
+
+
+@pytest.mark.parametrize("latency", ["modeled", "wall"])
+def test_inline_backends_run_at_capture_only_with_modeled_latency(latency):
+    scenario = Scenario(name="tight", start=[0.0, 0.0, 0.0], goal=[5.0, 0.0],
+                        obstacles=[Obstacle(center=[2.5, 0.1], radius=0.35)], max_steps=240)
+    runs = {}
+    for inline in (True, False):
+        backend = _ThreadRecorder(inline)
+        runs[inline] = run_rollout(RolloutConfig(scenario=scenario, seed=4, latency=latency),
+                                   risk_model=backend)
+        # On the main thread exactly when inline and modeled; a worker thread otherwise.
+        assert backend.threads == {inline and latency == "modeled"}
+    if latency == "modeled":  # where the call runs never changes the result
+        for k in runs[True].trajectory:
+            assert np.array_equal(runs[True].trajectory[k], runs[False].trajectory[k],
+                                  equal_nan=True), k

@@ -68,6 +68,9 @@ class RiskModel(abc.ABC):
     # (width, height) of the frames this backend reads best; the camera renders at it unless
     # camera.width/height are set. None: the camera's default size.
     image_size: Optional[tuple] = None
+    # True for cheap in-process CPU backends: a worker thread only contends with the control
+    # loop for the GIL, so with modeled latency the estimator calls them at capture instead.
+    runs_inline: bool = False
 
     @abc.abstractmethod
     def estimate(self, query: RiskQuery) -> RiskResult:

@@ -58,6 +58,7 @@ class OracleRiskModel(RiskModel):
 
     name = "oracle"
     needs_image = False
+    runs_inline = True
 
     def estimate(self, query: RiskQuery) -> RiskResult:
         if query.robot_pose is None or query.obstacle_centers is None:

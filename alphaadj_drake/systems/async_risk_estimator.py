@@ -13,7 +13,10 @@ Latency modes (``LatencyParams.mode``):
   block waits (up to ``timeout_s`` of wall time) for the backend, so the run
   does not depend on the machine's speed: it is bit-identical for a seed.
   An L beyond ``timeout_s`` is a timeout. Fault injection (extra delay, drop,
-  outlier) is drawn from the same seeded stream.
+  outlier) is drawn from the same seeded stream. A backend with
+  ``runs_inline`` (cheap, in-process, CPU) is called at capture rather than
+  on the worker thread, where it only contended for the GIL; the answer is
+  held back until it falls due all the same.
 - ``wall``: answers are used at the first control step after they actually
   arrive; pace the simulator at real time. A backend slower than
   ``timeout_s`` is abandoned and counted as a timeout.
@@ -146,6 +149,7 @@ class AsyncRiskEstimator(LeafSystem):
                                                thread_name_prefix="risk-backend")
         self._futures: dict[int, cf.Future] = {}
         self._next_due = -math.inf
+        self._inline = bool(getattr(backend, "runs_inline", False)) and latency.mode == "modeled"
         self._pending: dict[int, PendingRequest] = {}
         self._abandoned: list[cf.Future] = []
         self.latencies_ms: list[float] = []
@@ -219,7 +223,12 @@ class AsyncRiskEstimator(LeafSystem):
         query = self._make_query(context, t)
         if self._record_frames and query.image is not None:
             self.frames[request_id] = [t, query.image, None]
-        self._futures[request_id] = self._executor.submit(safe_estimate, self._backend, query)
+        if self._inline:  # the answer stays invisible until t_due all the same
+            future = cf.Future()
+            future.set_result(safe_estimate(self._backend, query))
+        else:
+            future = self._executor.submit(safe_estimate, self._backend, query)
+        self._futures[request_id] = future
         t_due = t + modeled if lat.mode == "modeled" else math.nan
         return PendingRequest(request_id, t, t_due, time.monotonic(), modeled, drop, outlier)
 
