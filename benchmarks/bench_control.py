@@ -105,7 +105,7 @@ def main(argv=None) -> int:
             rt = closed_loop("embedded", env, 1 if args.quick else 3)
             rows.append((f"closed-loop sim, frame/30 steps, embedded, modeled ({env})",
                          f"{np.median(rt):.1f}x real time", ">= 30x",
-                         "320x240 frames rendered in the loop"))
+                         "frames rendered in the loop at the backend size (192x144)"))
     print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}; 1 process")
     print("| figure | measured | goal | reference |")
     print("| --- | --- | --- | --- |")
