@@ -122,7 +122,9 @@ class CapParams:
     """Eqs. (margin_norm)-(cap_speed), shared by the soft and the hard cap."""
 
     alpha_near_soft: float = 0.5
-    alpha_near_hard: float = 0.3
+    # The lowest floor that keeps `dynamic` safe with a dead estimator (24 of 24 seeds; 0.3-0.40
+    # collide): a lower one makes the stale robot flee along a faster sweeper's path. README.
+    alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
     m_safe: float = 3.0             # M_safe, m
     gamma_c: float = 2.0

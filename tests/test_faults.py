@@ -48,17 +48,6 @@ def fault_server(vision_model):
         server.stop()
 
 
-# A finding, not hidden: in 'dynamic' (two cylinders sweeping y at up to 1.27 m/s, 2.5x the
-# robot's v_max) the robot collides whenever the estimator is gone and only the hard cap acts:
-# it closes in on the sweep, the QP turns infeasible and even the least-violation fallback
-# cannot outrun the obstacle. With outliers (answers still arriving) the cell is safe since the
-# relaxed-QP fallback. Strict: a mark fails once its cell is safe.
-KNOWN_COLLISIONS = {(fault, "dynamic") for fault in FAULTS if fault != "outliers"}
-KNOWN_COLLISION_REASON = (
-    "dynamic scenario under a dead estimator: obstacle sweeping y at 1.27 m/s > v_max; the QP "
-    "turns infeasible and the fallback cannot outrun it; see the report")
-
-
 @pytest.fixture(scope="module")
 def cells(vision_model, fault_server):
     """Each (fault, scenario) rollout, run once and shared by the tests below."""
@@ -90,9 +79,8 @@ def test_fault_cell_goes_stale_and_falls_back_to_the_hard_cap(fault, scenario, c
     assert all(ok for _, ok, _ in fallback), cell.failures()
 
 
-@pytest.mark.parametrize("fault,scenario", [
-    pytest.param(f, s, marks=pytest.mark.xfail(strict=True, reason=KNOWN_COLLISION_REASON))
-    if (f, s) in KNOWN_COLLISIONS else (f, s) for f in FAULTS for s in BUILTIN_SCENARIOS])
+@pytest.mark.parametrize("scenario", BUILTIN_SCENARIOS)
+@pytest.mark.parametrize("fault", list(FAULTS))
 def test_fault_cell_finishes_without_collision(fault, scenario, cells):
     cell = cells(fault, scenario)
     assert cell.outcome in ("goal", "timeout"), cell.failures()
