@@ -267,6 +267,11 @@ class HttpRiskModel(RiskModel):
             return
 
         async def shutdown():
+            # Requests still in flight (a slow server) end here, not as pending-task warnings.
+            pending = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            for task in pending:
+                task.cancel()
+            await asyncio.gather(*pending, return_exceptions=True)
             if self._session is not None:
                 await self._session.close()
 
