@@ -102,8 +102,8 @@ def test_peak_speed_of_each_motion():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "finding: random layouts collide (10.3% of 1000 with AlphaAdj + embedded; 1.7% of the 603 "
-    "whose movers never outpace v_max, 23% of the others): movers faster than v_max, and the "
+    "finding: random layouts collide (10.5% of 1000 with AlphaAdj + embedded; 1.8% of the 603 "
+    "whose movers never outpace v_max, 24% of the others): movers faster than v_max, and the "
     "heading-mode unicycle turning in place. Seeds and analysis: the issue notes, "
     "benchmarks/monte_carlo.py"))
 def test_no_layout_collides(batch):
