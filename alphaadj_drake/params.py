@@ -122,8 +122,8 @@ class CapParams:
     """Eqs. (margin_norm)-(cap_speed), shared by the soft and the hard cap."""
 
     alpha_near_soft: float = 0.5
-    # The lowest floor that keeps `dynamic` safe with a dead estimator (24 of 24 seeds; 0.3-0.40
-    # collide): a lower one makes the stale robot flee along a faster sweeper's path. README.
+    # The lowest tested floor that keeps `dynamic` safe with a dead estimator (24 of 24 seeds;
+    # 0.3-0.40 collide): a lower one makes the stale robot flee along a faster sweeper's path.
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
     m_safe: float = 3.0             # M_safe, m
@@ -214,6 +214,7 @@ class CameraParams:
     def resolved(self, preferred: Optional[tuple] = None) -> "CameraParams":
         """A copy with width and height set: as given, else ``preferred`` (width, height), else
         DEFAULT_IMAGE_SIZE."""
+        self.validate()
         if self.width is not None:
             return self
         width, height = preferred or DEFAULT_IMAGE_SIZE

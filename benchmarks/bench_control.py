@@ -101,11 +101,13 @@ def main(argv=None) -> int:
     rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x",
                  "cluttered, oracle risk, 1800 steps"))
     if not args.skip_camera:
+        from alphaadj_drake.models.embedded import EmbeddedRiskModel
+        size = "x".join(map(str, EmbeddedRiskModel.image_size))
         for env in ("toy", "warehouse"):
             rt = closed_loop("embedded", env, 1 if args.quick else 3)
             rows.append((f"closed-loop sim, frame/30 steps, embedded, modeled ({env})",
                          f"{np.median(rt):.1f}x real time", ">= 30x",
-                         "frames rendered in the loop at the backend size (192x144)"))
+                         f"frames rendered in the loop at the backend size ({size})"))
     print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}; 1 process")
     print("| figure | measured | goal | reference |")
     print("| --- | --- | --- | --- |")

@@ -161,3 +161,10 @@ def test_embedded_backend_reads_twice_its_input_size():
 def test_camera_size_validation_names_the_field(width, height, message):
     with pytest.raises(ValueError, match=message):
         CameraParams(width=width, height=height).validate()
+
+
+def test_a_half_set_camera_size_is_an_error_not_ignored():
+    with pytest.raises(ValueError, match="set both or neither"):
+        CameraParams(height=120).resolved((192, 144))
+    with pytest.raises(ValueError, match="set both or neither"):
+        FrameRenderer(Scenario(name="empty"), "toy", CameraParams(width=200))

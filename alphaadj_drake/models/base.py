@@ -69,7 +69,8 @@ class RiskModel(abc.ABC):
     # camera.width/height are set. None: the camera's default size.
     image_size: Optional[tuple] = None
     # True for cheap in-process CPU backends: a worker thread only contends with the control
-    # loop for the GIL, so with modeled latency the estimator calls them at capture instead.
+    # loop for the GIL, so with modeled latency the estimator calls them at capture instead
+    # (no timeout_s bound on the call then: a slow subclass must set it back to False).
     runs_inline: bool = False
 
     @abc.abstractmethod

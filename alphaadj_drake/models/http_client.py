@@ -251,6 +251,8 @@ class HttpRiskModel(RiskModel):
         except concurrent.futures.TimeoutError:
             future.cancel()
             return RiskResult.invalid("timeout")
+        except concurrent.futures.CancelledError:  # close() ended the request
+            return RiskResult.invalid("closed")
         except Exception as e:  # never into the control loop
             return RiskResult.invalid(f"client_error: {type(e).__name__}: {e}")
 

@@ -16,7 +16,8 @@ Latency modes (``LatencyParams.mode``):
   outlier) is drawn from the same seeded stream. A backend with
   ``runs_inline`` (cheap, in-process, CPU) is called at capture rather than
   on the worker thread, where it only contended for the GIL; the answer is
-  held back until it falls due all the same.
+  held back until it falls due all the same (the call itself has no
+  ``timeout_s`` bound: such backends must be fast).
 - ``wall``: answers are used at the first control step after they actually
   arrive; pace the simulator at real time. A backend slower than
   ``timeout_s`` is abandoned and counted as a timeout.
@@ -149,7 +150,7 @@ class AsyncRiskEstimator(LeafSystem):
                                                thread_name_prefix="risk-backend")
         self._futures: dict[int, cf.Future] = {}
         self._next_due = -math.inf
-        self._inline = bool(getattr(backend, "runs_inline", False)) and latency.mode == "modeled"
+        self._inline = bool(backend.runs_inline) and latency.mode == "modeled"
         self._pending: dict[int, PendingRequest] = {}
         self._abandoned: list[cf.Future] = []
         self.latencies_ms: list[float] = []
