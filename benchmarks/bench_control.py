@@ -16,6 +16,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from machine_speed import reference_ms  # noqa: E402
 
 
 def qp_step(samples: int, n: int = 4):
@@ -71,11 +74,16 @@ def closed_loop(risk: str, env: str, repeats: int):
     from alphaadj_drake.scenarios.schema import load_scenario
     scenario = load_scenario("cluttered")
     scenario.goal = [60.0, 0.0]  # never reached: every run is the full 1800 steps (30 s)
-    factors = []
+    factors, refs = [], []
     for seed in range(repeats):
+        refs.append(reference_ms())
         r = run_rollout(RolloutConfig(scenario=scenario, env=env, risk=risk, seed=seed))
         factors.append(r.metrics["realtime_factor"])
-    return np.array(factors)
+    return np.array(factors), np.array(refs)
+
+
+def _spread(values, unit: str = "x") -> str:
+    return f"{np.min(values):.1f}-{np.max(values):.1f}{' ' if unit != 'x' else ''}{unit}"
 
 
 def main(argv=None) -> int:
@@ -85,30 +93,36 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     samples = 500 if args.quick else 5000
     rows = []
+    ref_qp = reference_ms()
     qp, exact, binding = qp_step(samples)
     rows.append(("CBF-QP step, 4 obstacles, median / p99",
                  f"{np.median(qp):.1f} / {np.percentile(qp, 99):.1f} us", "<= 60 / 150 us",
                  f"{np.median(qp) / np.median(exact):.2f}x the exact 2-D solver "
-                 f"({np.median(exact):.1f} us); {100 * binding.mean():.0f}% of states bind"))
+                 f"({np.median(exact):.1f} us); {100 * binding.mean():.0f}% of states bind; "
+                 f"machine ref {ref_qp:.1f} ms"))
     qb, eb = qp[binding], exact[binding]
     rows.append(("  of which binding (Clarabel solves), median / p99",
                  f"{np.median(qb):.1f} / {np.percentile(qb, 99):.1f} us", "",
                  f"{np.median(qb) / np.median(eb):.2f}x the exact solver on the same states"))
+    ref_step = reference_ms()
     step = control_step(samples // 5)
     rows.append(("whole control step, median", f"{np.median(step):.1f} us", "<= 150 us",
-                 f"p99 {np.percentile(step, 99):.1f} us"))
-    rt = closed_loop("oracle", "toy", 2 if args.quick else 5)
+                 f"p99 {np.percentile(step, 99):.1f} us; machine ref {ref_step:.1f} ms"))
+    rt, ref = closed_loop("oracle", "toy", 2 if args.quick else 5)
     rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x",
-                 "cluttered, oracle risk, 1800 steps"))
+                 f"cluttered, oracle risk, 1800 steps; runs {_spread(rt)}; "
+                 f"machine ref {_spread(ref, 'ms')}"))
     if not args.skip_camera:
         from alphaadj_drake.models.embedded import EmbeddedRiskModel
         size = "x".join(map(str, EmbeddedRiskModel.image_size))
         for env in ("toy", "warehouse"):
-            rt = closed_loop("embedded", env, 1 if args.quick else 3)
+            rt, ref = closed_loop("embedded", env, 1 if args.quick else 3)
             rows.append((f"closed-loop sim, frame/30 steps, embedded, modeled ({env})",
                          f"{np.median(rt):.1f}x real time", ">= 30x",
-                         f"frames rendered in the loop at the backend size ({size})"))
-    print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}; 1 process")
+                         f"frames rendered in the loop at the backend size ({size}); "
+                         f"runs {_spread(rt)}; machine ref {_spread(ref, 'ms')}"))
+    print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}; 1 process; 'machine ref' is "
+          "benchmarks/machine_speed.py timed just before (higher = slower machine then)")
     print("| figure | measured | goal | reference |")
     print("| --- | --- | --- | --- |")
     for row in rows:

@@ -47,6 +47,17 @@ def test_shipped_weights_load_and_give_a_risk_in_unit_interval(shipped):
     assert emb.DEFAULT_WEIGHTS.stat().st_size < 2_000_000
 
 
+@pytest.mark.parametrize("size", [(144, 192), (240, 320), (216, 288), (150, 200), (72, 96)])
+def test_preprocess_is_the_area_resize_at_every_frame_size(size):
+    # Integer factors take avg_pool2d, others interpolate: both must be the area mean.
+    rng = np.random.default_rng(size[0])
+    images = rng.integers(0, 256, (2,) + size + (3,), dtype=np.uint8)
+    x = torch.from_numpy(images).permute(0, 3, 1, 2).float()
+    expected = torch.nn.functional.interpolate(x, size=(emb.INPUT_H, emb.INPUT_W), mode="area")
+    assert torch.equal(emb.preprocess_images(images),
+                       expected.round_().clamp_(0, 255).to(torch.uint8))
+
+
 def test_registry_builds_the_embedded_model_by_default_name():
     model = make_risk_model("embedded")
     assert isinstance(model, emb.EmbeddedRiskModel)

@@ -141,3 +141,74 @@ def test_obstacle_motion_packed_matches_states_also_when_static():
             np.testing.assert_allclose(packed[:, :2], centers, atol=1e-12)
             np.testing.assert_allclose(packed[:, 2:], velocities, atol=1e-12)
         assert motion.packed(0.0)[1] == pytest.approx(math.sin(1.0))
+
+
+def _random_layouts(seed: int, count: int = 300):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        n = int(rng.integers(0, 9))
+        yield (rng.uniform(-2, 2, 2), rng.uniform(-0.6, 0.6, 2), rng.uniform(-4, 4, (n, 2)),
+               rng.uniform(-1, 1, (n, 2)), rng.uniform(0.3, 1.5, n), float(rng.uniform(0, 5)))
+
+
+def test_closest_geometry_loop_matches_the_vectorised_definition():
+    from alphaadj_drake.systems.safety_geometry import barrier_values, closest_geometry
+    for p, _, c, _, r_sum, _ in _random_layouts(0):
+        r_body = r_sum - 0.2
+        margin, h_min, clearance = closest_geometry(p, c, r_sum, r_body)
+        if len(c) == 0:
+            assert (margin, h_min, clearance) == (math.inf, math.inf, math.inf)
+            continue
+        dist = np.linalg.norm(c - p, axis=1)
+        assert margin == pytest.approx(np.min(dist - r_sum), abs=1e-12)
+        assert h_min == pytest.approx(np.min(barrier_values(p, c, r_sum)), abs=1e-12)
+        assert clearance == pytest.approx(np.min(dist - r_body), abs=1e-12)
+    c = np.array([[1.0, 0.0], [np.nan, 2.0]])
+    assert all(math.isnan(x) for x in closest_geometry([0.0, 0.0], c, [0.5, 0.5], [0.3, 0.3]))
+
+
+def test_nominal_satisfies_barriers_is_the_row_test_of_cbf_constraints():
+    from alphaadj_drake.systems.cbf_qp_controller import cbf_constraints, nominal_satisfies_barriers
+    agree = 0
+    for p, u, c, v, r, alpha in _random_layouts(1):
+        A, b = cbf_constraints(p, c, v, r, alpha)
+        slack = A @ u - b
+        if np.any(np.abs(slack) < 1e-9):
+            continue  # a tie: either answer is right to rounding
+        assert nominal_satisfies_barriers(p, u, c, v, r, alpha) == bool(np.all(slack >= 0))
+        agree += 1
+    assert agree > 250
+    c, v, r = np.array([[2.0, 0.0]]), np.zeros((1, 2)), [0.5]
+    assert nominal_satisfies_barriers([0.0, 0.0], [0.1, 0.0], c, v, r, 1.0)
+    for bad in ([[np.inf, 0.0]], [[np.nan, 0.0]]):
+        assert not nominal_satisfies_barriers([0.0, 0.0], [0.1, 0.0], np.array(bad), v, r, 1.0)
+    assert not nominal_satisfies_barriers([0.0, 0.0], [0.1, 0.0], c, np.array([[0.0, np.inf]]),
+                                          r, 1.0)
+
+
+def _circulate_reference(u, p, centers, radii_sum, gain, influence):
+    """The vectorised statement of circulate's rule (closest obstacle ahead, bent side)."""
+    speed = np.hypot(*u)
+    d = np.asarray(centers, float).reshape(-1, 2) - p[:2]
+    dist = np.hypot(d[:, 0], d[:, 1])
+    clearance = dist - radii_sum
+    ahead = (d @ u > 0) & (clearance < influence) & (dist > 1e-9)
+    if gain <= 0 or speed < 1e-9 or not ahead.any():
+        return np.asarray(u, float)
+    j = int(np.argmin(np.where(ahead, clearance, np.inf)))
+    n = d[j] / dist[j]
+    side = 1.0 if u[0] * n[1] - u[1] * n[0] >= 0 else -1.0
+    w = gain * (1.0 - max(0.0, clearance[j]) / influence)
+    bent = u / speed + w * side * np.array([n[1], -n[0]])
+    return speed * bent / np.hypot(*bent)
+
+
+def test_circulate_loop_matches_the_vectorised_rule():
+    from alphaadj_drake.systems.nominal_controller import circulate
+    bent = 0
+    for p, u, c, _, r, _ in _random_layouts(2):
+        got = circulate(u, p, c, r, 0.8, 1.5)
+        np.testing.assert_allclose(got, _circulate_reference(u, p, c, r, 0.8, 1.5), atol=1e-12)
+        assert np.hypot(*got) == pytest.approx(np.hypot(*u))  # only the direction bends
+        bent += not np.allclose(got, u)
+    assert bent > 50

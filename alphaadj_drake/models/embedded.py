@@ -93,8 +93,13 @@ def preprocess_images(images: np.ndarray) -> torch.Tensor:
     if arr.ndim == 3:
         arr = arr[None]
     x = torch.from_numpy(np.ascontiguousarray(arr[..., :3])).permute(0, 3, 1, 2).float()
-    if x.shape[-2:] != (INPUT_H, INPUT_W):
-        x = F.interpolate(x, size=(INPUT_H, INPUT_W), mode="area")
+    h, w = x.shape[-2:]
+    if (h, w) != (INPUT_H, INPUT_W):
+        k = h // INPUT_H
+        if h == k * INPUT_H and w == k * INPUT_W:
+            x = F.avg_pool2d(x, k)  # the same area mean, ~1.5x faster than interpolate's
+        else:
+            x = F.interpolate(x, size=(INPUT_H, INPUT_W), mode="area")
     return x.round_().clamp_(0, 255).to(torch.uint8)
 
 

@@ -23,7 +23,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from alphaadj_drake.systems.obstacle_source import unpack_obstacle_states
+from alphaadj_drake.systems.obstacle_source import per_obstacle, unpack_obstacle_states
 
 RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
 
@@ -119,6 +119,27 @@ class CbfQp:
         return u, QpStatus.FALLBACK_ESCAPE
 
 
+def nominal_satisfies_barriers(p, u_nom, centers, velocities, radii_sum, alpha) -> bool:
+    """True when every row of cbf_constraints holds at u_nom and all of it is finite.
+
+    The same arithmetic as cbf_constraints, one obstacle at a time: for a handful
+    of obstacles a plain loop is ~3x faster than building A and b.
+    """
+    px, py = float(p[0]), float(p[1])
+    ux, uy = float(u_nom[0]), float(u_nom[1])
+    c = np.asarray(centers, float).reshape(-1, 2).tolist()
+    v = np.asarray(velocities, float).reshape(-1, 2).tolist()
+    r = per_obstacle(radii_sum, len(c))
+    for (cx, cy), (vx, vy), r_j in zip(c, v, r, strict=True):
+        dx, dy = px - cx, py - cy
+        ax, ay = 2.0 * dx, 2.0 * dy
+        b = (ax * vx + ay * vy) - alpha * (dx * dx + dy * dy - r_j * r_j)
+        # NaN fails both tests; an inf makes the sum non-finite.
+        if not (math.isfinite(ax + ay + b) and ax * ux + ay * uy >= b):
+            return False
+    return True
+
+
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     """The safe velocity and its status; never NaN.
 
@@ -127,15 +148,17 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     feasible states. When u_nom satisfies every row it is the optimum, and the
     solver is skipped.
     """
-    A, b = cbf_constraints(p, centers, velocities, radii_sum, max(0.0, alpha))
     u_nom = np.asarray(u_nom, float)
+    alpha_c = max(0.0, alpha)
+    speed_nom = math.hypot(u_nom[0], u_nom[1])
+    # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
+    if math.isfinite(alpha) and speed_nom <= qp.v_max * (1.0 + 1e-9) \
+            and nominal_satisfies_barriers(p, u_nom, centers, velocities, radii_sum, alpha_c):
+        return u_nom * min(1.0, qp.v_max / max(speed_nom, 1e-300)), QpStatus.SOLVED
+    A, b = cbf_constraints(p, centers, velocities, radii_sum, alpha_c)
     # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
     if not math.isfinite(float(b.sum() + A.sum()) + u_nom[0] + u_nom[1] + alpha):
         return np.zeros(2), QpStatus.BAD_INPUT
-    speed_nom = math.hypot(u_nom[0], u_nom[1])
-    # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
-    if speed_nom <= qp.v_max * (1.0 + 1e-9) and bool(np.all(A @ u_nom >= b)):
-        return u_nom * min(1.0, qp.v_max / max(speed_nom, 1e-300)), QpStatus.SOLVED
     norms = np.hypot(A[:, 0], A[:, 1])
     degenerate = norms < 1e-9
     if np.any(degenerate & (b > 0.0)):

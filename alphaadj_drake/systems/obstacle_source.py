@@ -33,3 +33,9 @@ def unpack_obstacle_states(vector):
     """(centers (n, 2), velocities (n, 2)) from the 4n port vector."""
     a = np.asarray(vector, dtype=float).reshape(-1, 4)
     return a[:, :2], a[:, 2:]
+
+
+def per_obstacle(values, n: int) -> list:
+    """``values`` (a scalar or n numbers) as a list of n floats, for per-obstacle loops."""
+    a = np.asarray(values, dtype=float)
+    return a.tolist() if a.ndim else [float(a)] * n

@@ -2,15 +2,46 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from alphaadj_drake.systems.obstacle_source import per_obstacle
 
 
 def barrier_values(p, centers, radii_sum) -> np.ndarray:
     """h_j = ||p - c_j||^2 - R_sum_j^2 (eq. hj)."""
     d = np.asarray(centers, float).reshape(-1, 2) - np.asarray(p[:2], float)
     return np.einsum("ij,ij->i", d, d) - np.asarray(radii_sum, float) ** 2
+
+
+def closest_geometry(p, centers, radii_sum, radii_body) -> tuple[float, float, float]:
+    """(margin m, h_min, clearance) over the obstacles: min of ||p - c_j|| - R_sum_j,
+    of h_j, and of ||p - c_j|| - (r_j + r_robot); +inf each without obstacles, NaN
+    each for a NaN position.
+
+    A plain loop: for a handful of obstacles ~3x faster than the numpy version.
+    """
+    px, py = float(p[0]), float(p[1])
+    margin = h_min = clearance = math.inf
+    rows = np.asarray(centers, float).reshape(-1, 2).tolist()
+    n = len(rows)
+    for (cx, cy), r_sum, r_body in zip(rows, per_obstacle(radii_sum, n),
+                                       per_obstacle(radii_body, n), strict=True):
+        dx, dy = cx - px, cy - py
+        dist2 = dx * dx + dy * dy
+        if math.isnan(dist2):  # a comparison would skip it: a NaN position reads as unknown
+            return math.nan, math.nan, math.nan
+        dist = math.sqrt(dist2)
+        if dist - r_sum < margin:
+            margin = dist - r_sum
+        if dist2 - r_sum * r_sum < h_min:
+            h_min = dist2 - r_sum * r_sum
+        if dist - r_body < clearance:
+            clearance = dist - r_body
+    return margin, h_min, clearance
 
 
 class SafetyGeometry(LeafSystem):
@@ -26,7 +57,6 @@ class SafetyGeometry(LeafSystem):
         super().__init__()
         self._radii_body = np.asarray(obstacle_radii, float) + robot_radius
         self._radii_sum = self._radii_body + padding
-        self._radii_sum2 = self._radii_sum ** 2
         n = len(self._radii_sum)
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._velocity = self.DeclareVectorInputPort("velocity", 2)
@@ -44,17 +74,9 @@ class SafetyGeometry(LeafSystem):
         self.DeclareVectorOutputPort("speed", 1, self._calc_speed, {self._velocity.ticket()})
 
     def _calc_geometry(self, context, value):
-        out = value.get_mutable_value()
-        if len(self._radii_sum) == 0:
-            out.SetFromVector([np.inf, np.inf, np.inf])
-            return
-        p = self._state.Eval(context)
-        ob = self._obstacles.Eval(context).reshape(-1, 4)
-        dx, dy = ob[:, 0] - p[0], ob[:, 1] - p[1]
-        dist2 = dx * dx + dy * dy
-        dist = np.sqrt(dist2)
-        out.SetFromVector([(dist - self._radii_sum).min(), (dist2 - self._radii_sum2).min(),
-                           (dist - self._radii_body).min()])
+        centers = self._obstacles.Eval(context).reshape(-1, 4)[:, :2]
+        value.get_mutable_value().SetFromVector(closest_geometry(
+            self._state.Eval(context), centers, self._radii_sum, self._radii_body))
 
     def _output(self, index: int):
         def calc(context, output: BasicVector):
