@@ -78,6 +78,7 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     from alphaadj_drake.diagrams.navigation import METHODS_HELP
     from alphaadj_drake.diagrams.rollout import LATENCY_HELP
     from alphaadj_drake.models.registry import RISK_SPEC_HELP
+    from alphaadj_drake.params import UNICYCLE_MODES
     parser.add_argument("--scenario", default="frontal",
                         help="frontal | cluttered | dynamic | dynamic_frontal | PATH.yaml")
     parser.add_argument("--env", default="toy", help="toy | warehouse")
@@ -89,7 +90,7 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
                         help="control steps between VLM queries (default 30)")
     parser.add_argument("--t-stale", type=positive_float, default=None,
                         help="staleness threshold T_stale in s (default 1.5)")
-    parser.add_argument("--unicycle", choices=("heading", "lookahead"), default=None,
+    parser.add_argument("--unicycle", choices=UNICYCLE_MODES, default=None,
                         help="u_safe -> (v, omega) conversion (default heading, the paper's)")
     parser.add_argument("--params", default=None, help="YAML file of AlphaAdjParams overrides")
     parser.add_argument("--no-randomize", action="store_true",

@@ -84,18 +84,22 @@ class NominalParams:
                        low_open=True)
 
 
+UNICYCLE_MODES = ("heading", "reversible", "lookahead")
+
+
 @dc.dataclass
 class UnicycleParams:
-    """u_safe -> (v, omega). ``mode`` is 'heading' (the paper's) or 'lookahead'."""
+    """u_safe -> (v, omega). ``mode`` is 'heading' (the paper's), 'reversible' or 'lookahead'
+    (see systems/unicycle_command.py)."""
 
     mode: str = "heading"
-    heading_gain: float = 2.5       # 1/s, omega = k * heading error ('heading' mode)
+    heading_gain: float = 2.5       # 1/s, omega = k * heading error (not 'lookahead')
     lookahead: float = 0.15         # m, look-ahead distance l ('lookahead' mode)
 
     def validate(self) -> None:
-        if self.mode not in ("heading", "lookahead"):
-            raise ValueError(
-                f"unicycle.mode must be 'heading' or 'lookahead', got {self.mode!r}")
+        if self.mode not in UNICYCLE_MODES:
+            raise ValueError(f"unicycle.mode must be one of {', '.join(UNICYCLE_MODES)}, "
+                             f"got {self.mode!r}")
         require_finite("unicycle", "heading_gain", self.heading_gain, low=0.0, low_open=True)
         require_finite("unicycle", "lookahead", self.lookahead, low=0.0, low_open=True)
 

@@ -144,7 +144,7 @@ def test_nominal_controller_matches_functions_and_caps_speed():
     assert bent > 0, "no random state exercised the circulation"
 
 
-@pytest.mark.parametrize("mode", ["heading", "lookahead"])
+@pytest.mark.parametrize("mode", ["heading", "reversible", "lookahead"])
 def test_unicycle_command_matches_function(mode):
     up = UnicycleParams(mode=mode)
     sys = UnicycleCommand(up)
@@ -154,6 +154,14 @@ def test_unicycle_command_matches_function(mode):
         h = np.array([math.cos(psi), math.sin(psi)])
         if mode == "lookahead":  # v = h . u, omega = h_perp . u / l
             np.testing.assert_allclose(cmd, [h @ u, (-h[1] * u[0] + h[0] * u[1]) / up.lookahead])
+        elif mode == "reversible":  # v = h . u; steers the end that faces u (front or back)
+            np.testing.assert_allclose(cmd[0], h @ u, atol=1e-12)
+            err = math.atan2(u[1], u[0]) - psi
+            err = math.atan2(math.sin(err), math.cos(err))
+            target = err if h @ u >= 0 else math.atan2(math.sin(err - math.pi),
+                                                        math.cos(err - math.pi))
+            assert cmd[1] == pytest.approx(up.heading_gain * target)
+            assert abs(cmd[1]) <= up.heading_gain * math.pi / 2 + 1e-12
         else:  # never reverses, never faster than ||u||
             assert 0.0 <= cmd[0] <= np.linalg.norm(u) + 1e-12
             assert (cmd[0] == 0.0) == (h @ u <= 0.0)

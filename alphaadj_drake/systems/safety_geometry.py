@@ -49,7 +49,7 @@ class SafetyGeometry(LeafSystem):
 
     Outputs ``margin`` m (m, to the padded safety boundary of the closest
     obstacle; s = 0 there), ``h_min`` (m^2), ``clearance`` (m, robot circle to
-    obstacle surface; < 0 is a collision) and ``speed`` (forward speed, m/s).
+    obstacle surface; < 0 is a collision) and ``speed`` (|v|, m/s, also when reversing).
     Without obstacles m, h_min and clearance are +inf.
     """
 
@@ -84,4 +84,4 @@ class SafetyGeometry(LeafSystem):
         return calc
 
     def _calc_speed(self, context, output: BasicVector):
-        output.SetAtIndex(0, self._velocity.Eval(context)[0])
+        output.SetAtIndex(0, abs(self._velocity.Eval(context)[0]))  # reversing is speed too

@@ -1,9 +1,11 @@
 """u_safe (world-frame velocity) -> differential-drive command (v, omega).
 
 'heading' (the paper's): turn toward u and drive at the part of ||u|| along the
-heading. 'lookahead': steer the point p_l = p + l h, so that
-v = h . u and omega = h_perp . u / l; the CBF then guards p_l with its radius
-grown by l, which makes the point model exact for the unicycle.
+heading. 'reversible': the same, but a u behind the robot is tracked in reverse
+(turn the back toward it, v < 0), so the heading error stays within 90 degrees and
+the robot never turns in place while u points away. 'lookahead': steer the point
+p_l = p + l h, so that v = h . u and omega = h_perp . u / l; the CBF then guards
+p_l with its radius grown by l, which makes the point model exact for the unicycle.
 """
 
 from __future__ import annotations
@@ -28,6 +30,11 @@ def velocity_to_unicycle(u: np.ndarray, psi: float, params: UnicycleParams) -> n
         return np.zeros(2)
     err = math.atan2(uy, ux) - psi
     err = math.atan2(math.sin(err), math.cos(err))
+    if params.mode == "reversible":
+        # v = ||u|| cos(err) is negative behind; steer the back, err - pi, toward u there.
+        back = abs(err) > 0.5 * math.pi
+        steer = err - math.copysign(math.pi, err) if back else err
+        return np.array([speed * math.cos(err), params.heading_gain * steer])
     return np.array([speed * max(0.0, math.cos(err)), params.heading_gain * err])
 
 
