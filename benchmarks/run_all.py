@@ -8,6 +8,7 @@ Figures (goals from issue 8, this 2-core machine, 1 process):
   bench_risk_service.py risk service round trip over HTTP, tiny LLaVA, p50 / p95
   bench_wall_loop.py    wall-mode control rate and worst step lag with the tiny HTTP server
   bench_reproduce.py    `alphaadj reproduce --runs 25`, 2 jobs (about 15 min; --with-reproduce)
+  machine_speed.py      a fixed workload timed beside the figures: higher = slower machine then
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from machine_speed import reference_ms  # noqa: E402
 
 
 def run(script: str, *args: str) -> tuple[int, str, float]:
@@ -45,7 +49,8 @@ def main(argv=None) -> int:
     if args.with_reproduce:
         plan.append(("bench_reproduce.py", ["--runs", "25", "--jobs", "2"]))
     failures = 0
-    print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}, load {os.getloadavg()[0]:.1f}")
+    print(f"machine: {os.cpu_count()} CPUs, {os.uname().machine}, load {os.getloadavg()[0]:.1f}, "
+          f"machine ref {reference_ms():.1f} ms (benchmarks/machine_speed.py)")
     for script, extra in plan:
         code, out, seconds = run(script, *extra)
         failures += code != 0
