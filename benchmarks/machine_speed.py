@@ -2,7 +2,7 @@
 
     python3 benchmarks/machine_speed.py     # prints the reference time
 
-The same work takes 10 to 19 ms on the 2-core development machine from one minute to the next;
+The same work takes 8 to 19 ms on the 2-core development machine from one minute to the next;
 a figure measured when this reads high was measured on a slow machine, not slow code.
 """
 

@@ -101,9 +101,11 @@ def test_zero_distance_brakes():
 
 @pytest.mark.parametrize("bad", ["p", "u_nom", "alpha", "center", "velocity"])
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
-def test_non_finite_inputs_brake_and_report(bad, value):
+@pytest.mark.parametrize("u_nom", [[0.5, 0.0], [-0.3, 0.0]], ids=["binding", "feasible"])
+def test_non_finite_inputs_brake_and_report(bad, value, u_nom):
+    # 'feasible': the nominal satisfies the barrier, so the fast path must catch it too.
     qp = CbfQp(1, V_MAX)
-    args = dict(p=np.zeros(2), u_nom=np.array([0.5, 0.0]), centers=np.array([[3.0, 0.0]]),
+    args = dict(p=np.zeros(2), u_nom=np.array(u_nom), centers=np.array([[3.0, 0.0]]),
                 velocities=np.zeros((1, 2)), alpha=0.3)
     key = {"center": "centers", "velocity": "velocities"}.get(bad, bad)
     if key == "alpha":

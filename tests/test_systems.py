@@ -117,6 +117,8 @@ def test_safety_geometry_matches_numpy_and_tracks_the_state():
             np.min(dist ** 2 - (radii + robot_r + pad) ** 2))
         assert out(sys, ctx, "clearance")[0] == pytest.approx(np.min(dist - radii - robot_r))
     assert out(sys, ctx, "speed")[0] == 0.35
+    sys.GetInputPort("velocity").FixValue(ctx, [-0.35, 0.2])
+    assert out(sys, ctx, "speed")[0] == 0.35  # reversing is speed too
     empty = SafetyGeometry([], robot_r, pad)
     ctx = context_with(empty, robot_state=[0, 0, 0], velocity=[0.1, 0], obstacle_states=[])
     for name in ("margin", "h_min", "clearance"):

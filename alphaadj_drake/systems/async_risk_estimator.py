@@ -241,7 +241,7 @@ class AsyncRiskEstimator(LeafSystem):
         centers, velocities = unpack_obstacle_states(
             self.GetInputPort("obstacle_states").Eval(context))
         h_min = float(self.GetInputPort("h_min").Eval(context)[0])
-        v = float(self.GetInputPort("command").Eval(context)[0])
+        v = abs(float(self.GetInputPort("command").Eval(context)[0]))  # reversing is speed
         return RiskQuery(
             image=image, h_min=h_min, speed=v, t_capture=t, context=controller_context(h_min, v),
             robot_pose=np.array(x), robot_velocity=np.array(

@@ -120,13 +120,16 @@ class CbfQp:
 
 
 def nominal_satisfies_barriers(p, u_nom, centers, velocities, radii_sum, alpha) -> bool:
-    """True when every row of cbf_constraints holds at u_nom and all of it is finite.
+    """True when u_nom, alpha and every row of cbf_constraints are finite and every row
+    holds at u_nom.
 
-    The same arithmetic as cbf_constraints, one obstacle at a time: for a handful
-    of obstacles a plain loop is ~3x faster than building A and b.
+    The same arithmetic as cbf_constraints, one obstacle at a time (n is small: a
+    plain loop is faster than building A and b).
     """
     px, py = float(p[0]), float(p[1])
     ux, uy = float(u_nom[0]), float(u_nom[1])
+    if not math.isfinite(ux + uy + alpha):
+        return False
     c = np.asarray(centers, float).reshape(-1, 2).tolist()
     v = np.asarray(velocities, float).reshape(-1, 2).tolist()
     r = per_obstacle(radii_sum, len(c))
@@ -149,7 +152,7 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     solver is skipped.
     """
     u_nom = np.asarray(u_nom, float)
-    alpha_c = max(0.0, alpha)
+    alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
     speed_nom = math.hypot(u_nom[0], u_nom[1])
     # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
     if math.isfinite(alpha) and speed_nom <= qp.v_max * (1.0 + 1e-9) \

@@ -37,7 +37,7 @@ def circulate(u: np.ndarray, p, centers, radii_sum, circulation_gain: float,
     if circulation_gain <= 0.0 or speed < 1e-9 or len(centers) == 0:
         return u
     px, py = float(p[0]), float(p[1])
-    # A plain loop: for a handful of obstacles it is ~4x faster than the numpy version.
+    # n is small: a plain loop is faster than numpy here.
     best = None  # (clearance, dx, dy, dist) of the closest obstacle ahead
     rows = np.asarray(centers, float).reshape(-1, 2).tolist()
     radii = per_obstacle(radii_sum, len(rows))

@@ -22,7 +22,7 @@ def closest_geometry(p, centers, radii_sum, radii_body) -> tuple[float, float, f
     of h_j, and of ||p - c_j|| - (r_j + r_robot); +inf each without obstacles, NaN
     each for a NaN position.
 
-    A plain loop: for a handful of obstacles ~3x faster than the numpy version.
+    n is small: a plain loop is faster than numpy here.
     """
     px, py = float(p[0]), float(p[1])
     margin = h_min = clearance = math.inf
