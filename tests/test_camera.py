@@ -148,10 +148,10 @@ def test_camera_renders_at_the_backend_size_unless_set(preferred, camera, expect
     assert sized.shapes and set(sized.shapes) == {expected}
 
 
-def test_embedded_backend_reads_twice_its_input_size():
+def test_embedded_backend_reads_its_input_size():
     from alphaadj_drake.models.embedded import INPUT_H, INPUT_W, EmbeddedRiskModel
-    assert EmbeddedRiskModel.image_size == (2 * INPUT_W, 2 * INPUT_H)
-    assert CameraParams().resolved(EmbeddedRiskModel.image_size).width == 2 * INPUT_W
+    assert EmbeddedRiskModel.image_size == (INPUT_W, INPUT_H)
+    assert CameraParams().resolved(EmbeddedRiskModel.image_size).width == INPUT_W
 
 
 @pytest.mark.parametrize("width, height, message", [

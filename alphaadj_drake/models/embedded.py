@@ -184,9 +184,10 @@ class EmbeddedRiskModel(RiskModel):
 
     name = "embedded"
     needs_image = True
-    # Twice the network's input (area-resized to it): 2.8x fewer pixels to render than 320x240,
-    # same accuracy (held-out seed 2, 1000 frames: MAE 0.0470 vs 0.0469, rho 0.830 vs 0.833).
-    image_size = (2 * INPUT_W, 2 * INPUT_H)
+    # Rendered at the network's input size: no resize, a ~30% faster loop with frames than at
+    # 192x144, same accuracy (held-out seed 2, 1000 frames, MAE / rho: 96x72 0.0467 / 0.828,
+    # 192x144 0.0470 / 0.830, 320x240 0.0469 / 0.833).
+    image_size = (INPUT_W, INPUT_H)
     runs_inline = True   # 1.6 ms of mostly GIL-held work: a thread slowed the loop by ~20%
 
     def __init__(self, net: RiskNet, metadata: dict, path: Path, *, num_threads: int = 1):

@@ -281,8 +281,9 @@ def write_model_card(out_file: Path, summary: dict) -> None:
         "two logits (a, b), r = sigmoid(a) sigmoid(b): b is a gate trained on label > 0.",
         f"- Weights: `{out_file.name}`, {summary['weights_bytes']} bytes (float32 safetensors).",
         "- Frame size in the loop: `EmbeddedRiskModel.image_size` "
-        f"({2 * emb.INPUT_W}x{2 * emb.INPUT_H}, twice the input) unless camera.width/height are "
-        "set; check a retrained model there with `make-risk-data` at that size and `eval-risk`.",
+        f"({emb.INPUT_W}x{emb.INPUT_H}, the input size, rendered directly) unless "
+        "camera.width/height are set; check a retrained model there with `make-risk-data` at "
+        "that size and `eval-risk`.",
         f"- Inference, one CPU thread, 320x240 frame: median "
         f"{summary['latency_ms_1_thread']['median']:.2f} ms, p95 "
         f"{summary['latency_ms_1_thread']['p95']:.2f} ms (measured at training time; "
