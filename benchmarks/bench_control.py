@@ -22,18 +22,42 @@ from machine_speed import reference_ms  # noqa: E402
 
 
 def qp_step(samples: int, n: int = 4):
-    from qp_reference import exact_cbf_qp
-
-    from alphaadj_drake.systems.cbf_qp_controller import CbfQp, cbf_constraints, solve_cbf_qp
     rng = np.random.default_rng(0)
-    qp = CbfQp(n, 0.5)
     states = []
     for _ in range(samples):
         p = rng.uniform(-1, 1, 2)
         c = p + rng.uniform(1.2, 4.0, (n, 2)) * rng.choice([-1, 1], (n, 2))
         states.append((p, rng.uniform(-0.5, 0.5, 2), c, rng.uniform(-0.2, 0.2, (n, 2)),
                        np.full(n, 0.8), rng.uniform(0.2, 5.0)))
-    t_qp, t_exact, binding = [], [], []
+    return time_qp(states, n)
+
+
+def rollout_qp_states(scenario_name: str = "cluttered"):
+    """The QP inputs of every control step of one oracle rollout (the closed loop's own states)."""
+    import alphaadj_drake.systems.cbf_qp_controller as cbf
+    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+    states, solve = [], cbf.solve_cbf_qp
+
+    def recording(qp, p, u_nom, c, v, r, a):
+        states.append(tuple(np.array(x, float) for x in (p, u_nom, c, v, r)) + (float(a),))
+        return solve(qp, p, u_nom, c, v, r, a)
+    cbf.solve_cbf_qp = recording
+    try:
+        run_rollout(RolloutConfig(scenario=scenario_name, risk="oracle", seed=0))
+    finally:
+        cbf.solve_cbf_qp = solve
+    return states
+
+
+def time_qp(states, n: int):
+    """Per state: our QP step and the exact solver (interleaved, same machine load), us; and
+    whether the state binds (u_nom is infeasible, so the program is solved) and whether a
+    barrier row does (else only the speed limit)."""
+    from qp_reference import exact_cbf_qp
+
+    from alphaadj_drake.systems.cbf_qp_controller import CbfQp, cbf_constraints, solve_cbf_qp
+    qp = CbfQp(n, 0.5)
+    t_qp, t_exact, binding, row_binding = [], [], [], []
     for p, u_nom, c, v, r, a in states:
         t0 = time.perf_counter()
         solve_cbf_qp(qp, p, u_nom, c, v, r, a)
@@ -44,8 +68,10 @@ def qp_step(samples: int, n: int = 4):
         t_qp.append(t1 - t0)
         t_exact.append(t2 - t1)
         # Where u_nom is infeasible the program is solved; elsewhere u_nom is returned.
-        binding.append(np.hypot(*u_nom) > qp.v_max * (1 + 1e-9) or bool(np.any(A @ u_nom < b)))
-    return np.array(t_qp) * 1e6, np.array(t_exact) * 1e6, np.array(binding)
+        row_binding.append(bool(np.any(A @ u_nom < b)))
+        binding.append(np.hypot(*u_nom) > qp.v_max * (1 + 1e-9) or row_binding[-1])
+    return (np.array(t_qp) * 1e6, np.array(t_exact) * 1e6, np.array(binding),
+            np.array(row_binding))
 
 
 def control_step(samples: int):
@@ -94,16 +120,23 @@ def main(argv=None) -> int:
     samples = 500 if args.quick else 5000
     rows = []
     ref_qp = reference_ms()
-    qp, exact, binding = qp_step(samples)
+    qp, exact, binding, row_binding = qp_step(samples)
     rows.append(("CBF-QP step, 4 obstacles, median / p99",
                  f"{np.median(qp):.1f} / {np.percentile(qp, 99):.1f} us", "<= 60 / 150 us",
                  f"{np.median(qp) / np.median(exact):.2f}x the exact 2-D solver "
-                 f"({np.median(exact):.1f} us); {100 * binding.mean():.0f}% of states bind; "
-                 f"machine ref {ref_qp:.1f} ms"))
+                 f"({np.median(exact):.1f} us); {100 * binding.mean():.0f}% of states bind "
+                 f"({100 * row_binding.mean():.1f}% on a barrier, the rest on the speed limit "
+                 f"only); machine ref {ref_qp:.1f} ms"))
     qb, eb = qp[binding], exact[binding]
     rows.append(("  of which binding (Clarabel solves), median / p99",
                  f"{np.median(qb):.1f} / {np.percentile(qb, 99):.1f} us", "",
                  f"{np.median(qb) / np.median(eb):.2f}x the exact solver on the same states"))
+    states = rollout_qp_states()
+    qr, er, br, _ = time_qp(states, len(states[0][4]))
+    rows.append((f"  same, the {len(states)} states of a cluttered rollout, median / p99",
+                 f"{np.median(qr):.1f} / {np.percentile(qr, 99):.1f} us", "",
+                 f"{np.median(qr) / np.median(er):.2f}x the exact solver; "
+                 f"{100 * br.mean():.0f}% bind (the nominal never exceeds v_max there)"))
     ref_step = reference_ms()
     step = control_step(samples // 5)
     rows.append(("whole control step, median", f"{np.median(step):.1f} us", "<= 150 us",
