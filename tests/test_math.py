@@ -167,23 +167,16 @@ def test_closest_geometry_loop_matches_the_vectorised_definition():
     assert all(math.isnan(x) for x in closest_geometry([0.0, 0.0], c, [0.5, 0.5], [0.3, 0.3]))
 
 
-def test_nominal_satisfies_barriers_is_the_row_test_of_cbf_constraints():
-    from alphaadj_drake.systems.cbf_qp_controller import cbf_constraints, nominal_satisfies_barriers
-    agree = 0
-    for p, u, c, v, r, alpha in _random_layouts(1):
+def test_barrier_rows_are_the_rows_of_cbf_constraints():
+    from alphaadj_drake.systems.cbf_qp_controller import barrier_rows, cbf_constraints
+    for p, _, c, v, r, alpha in _random_layouts(1):
         A, b = cbf_constraints(p, c, v, r, alpha)
-        slack = A @ u - b
-        if np.any(np.abs(slack) < 1e-9):
-            continue  # a tie: either answer is right to rounding
-        assert nominal_satisfies_barriers(p, u, c, v, r, alpha) == bool(np.all(slack >= 0))
-        agree += 1
-    assert agree > 250
-    c, v, r = np.array([[2.0, 0.0]]), np.zeros((1, 2)), [0.5]
-    assert nominal_satisfies_barriers([0.0, 0.0], [0.1, 0.0], c, v, r, 1.0)
-    for bad in ([[np.inf, 0.0]], [[np.nan, 0.0]]):
-        assert not nominal_satisfies_barriers([0.0, 0.0], [0.1, 0.0], np.array(bad), v, r, 1.0)
-    assert not nominal_satisfies_barriers([0.0, 0.0], [0.1, 0.0], c, np.array([[0.0, np.inf]]),
-                                          r, 1.0)
+        rows = np.array(barrier_rows(p, c, v, r, alpha)).reshape(-1, 3)
+        np.testing.assert_array_equal(rows[:, :2], A)  # the same arithmetic, bit for bit
+        np.testing.assert_allclose(rows[:, 2], b, rtol=1e-12, atol=1e-12)
+    rows = barrier_rows([0.0, 0.0], np.array([[2.0, 0.0], [0.0, -3.0]]), np.zeros((2, 2)), 0.5,
+                        1.0)  # a scalar radius applies to every obstacle
+    assert rows == [(-4.0, 0.0, -3.75), (0.0, 6.0, -8.75)]
 
 
 def _circulate_reference(u, p, centers, radii_sum, gain, influence):

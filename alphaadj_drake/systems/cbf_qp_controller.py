@@ -119,28 +119,21 @@ class CbfQp:
         return u, QpStatus.FALLBACK_ESCAPE
 
 
-def nominal_satisfies_barriers(p, u_nom, centers, velocities, radii_sum, alpha) -> bool:
-    """True when u_nom, alpha and every row of cbf_constraints are finite and every row
-    holds at u_nom.
+def barrier_rows(p, centers, velocities, radii_sum, alpha) -> list[tuple[float, float, float]]:
+    """The rows of cbf_constraints as (a_x, a_y, b) floats, one obstacle at a time.
 
-    The same arithmetic as cbf_constraints, one obstacle at a time (n is small: a
-    plain loop is faster than building A and b).
+    The same arithmetic as cbf_constraints; n is small, so a plain loop is faster
+    than building A and b with numpy.
     """
     px, py = float(p[0]), float(p[1])
-    ux, uy = float(u_nom[0]), float(u_nom[1])
-    if not math.isfinite(ux + uy + alpha):
-        return False
     c = np.asarray(centers, float).reshape(-1, 2).tolist()
     v = np.asarray(velocities, float).reshape(-1, 2).tolist()
-    r = per_obstacle(radii_sum, len(c))
-    for (cx, cy), (vx, vy), r_j in zip(c, v, r, strict=True):
+    rows = []
+    for (cx, cy), (vx, vy), r_j in zip(c, v, per_obstacle(radii_sum, len(c)), strict=True):
         dx, dy = px - cx, py - cy
         ax, ay = 2.0 * dx, 2.0 * dy
-        b = (ax * vx + ay * vy) - alpha * (dx * dx + dy * dy - r_j * r_j)
-        # NaN fails both tests; an inf makes the sum non-finite.
-        if not (math.isfinite(ax + ay + b) and ax * ux + ay * uy >= b):
-            return False
-    return True
+        rows.append((ax, ay, (ax * vx + ay * vy) - alpha * (dx * dx + dy * dy - r_j * r_j)))
+    return rows
 
 
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
@@ -152,23 +145,29 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     solver is skipped.
     """
     u_nom = np.asarray(u_nom, float)
+    ux, uy = float(u_nom[0]), float(u_nom[1])
     alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
-    speed_nom = math.hypot(u_nom[0], u_nom[1])
-    # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
-    if math.isfinite(alpha) and speed_nom <= qp.v_max * (1.0 + 1e-9) \
-            and nominal_satisfies_barriers(p, u_nom, centers, velocities, radii_sum, alpha_c):
-        return u_nom * min(1.0, qp.v_max / max(speed_nom, 1e-300)), QpStatus.SOLVED
-    A, b = cbf_constraints(p, centers, velocities, radii_sum, alpha_c)
+    rows = barrier_rows(p, centers, velocities, radii_sum, alpha_c)
     # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
-    if not math.isfinite(float(b.sum() + A.sum()) + u_nom[0] + u_nom[1] + alpha):
+    if not math.isfinite(sum(ax + ay + b for ax, ay, b in rows) + ux + uy + alpha):
         return np.zeros(2), QpStatus.BAD_INPUT
-    norms = np.hypot(A[:, 0], A[:, 1])
-    degenerate = norms < 1e-9
-    if np.any(degenerate & (b > 0.0)):
-        return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
-    scale = 1.0 / np.where(degenerate, 1.0, norms)
-    A = A * scale[:, None]
-    b = b * scale
+    speed_nom = math.hypot(ux, uy)
+    # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
+    if speed_nom <= qp.v_max * (1.0 + 1e-9) and all(ax * ux + ay * uy >= b
+                                                     for ax, ay, b in rows):
+        return u_nom * min(1.0, qp.v_max / max(speed_nom, 1e-300)), QpStatus.SOLVED
+    unit = []
+    for ax, ay, b in rows:
+        norm = math.hypot(ax, ay)
+        if norm < 1e-9:
+            if b > 0.0:
+                return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
+            unit.append((ax, ay, b))
+        else:
+            scale = 1.0 / norm
+            unit.append((ax * scale, ay * scale, b * scale))
+    rows = np.array(unit).reshape(-1, 3)
+    A, b = rows[:, :2], rows[:, 2]
     u, status = qp.solve(u_nom, A, b)
     if u is None:
         u, status = qp.solve_relaxed(u_nom, A, b)
