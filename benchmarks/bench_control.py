@@ -55,15 +55,16 @@ def time_qp(states, n: int):
     barrier row does (else only the speed limit)."""
     from qp_reference import exact_cbf_qp
 
+    from alphaadj_drake.params import AlphaAdjParams
     from alphaadj_drake.systems.cbf_qp_controller import CbfQp, cbf_constraints, solve_cbf_qp
-    qp = CbfQp(n, 0.5)
+    qp = CbfQp(n, AlphaAdjParams().cbf.v_max)
     t_qp, t_exact, binding, row_binding = [], [], [], []
     for p, u_nom, c, v, r, a in states:
         t0 = time.perf_counter()
         solve_cbf_qp(qp, p, u_nom, c, v, r, a)
         t1 = time.perf_counter()
         A, b = cbf_constraints(p, c, v, r, a)
-        exact_cbf_qp(u_nom, A, b, 0.5)
+        exact_cbf_qp(u_nom, A, b, qp.v_max)
         t2 = time.perf_counter()
         t_qp.append(t1 - t0)
         t_exact.append(t2 - t1)
@@ -132,11 +133,11 @@ def main(argv=None) -> int:
                  f"{np.median(qb):.1f} / {np.percentile(qb, 99):.1f} us", "",
                  f"{np.median(qb) / np.median(eb):.2f}x the exact solver on the same states"))
     states = rollout_qp_states()
-    qr, er, br, _ = time_qp(states, len(states[0][4]))
+    qr, er, br, rbr = time_qp(states, len(states[0][4]))
     rows.append((f"  same, the {len(states)} states of a cluttered rollout, median / p99",
                  f"{np.median(qr):.1f} / {np.percentile(qr, 99):.1f} us", "",
                  f"{np.median(qr) / np.median(er):.2f}x the exact solver; "
-                 f"{100 * br.mean():.0f}% bind (the nominal never exceeds v_max there)"))
+                 f"{100 * br.mean():.0f}% bind ({100 * rbr.mean():.0f}% on a barrier)"))
     ref_step = reference_ms()
     step = control_step(samples // 5)
     rows.append(("whole control step, median", f"{np.median(step):.1f} us", "<= 150 us",

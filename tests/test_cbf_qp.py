@@ -99,14 +99,14 @@ def test_zero_distance_brakes():
     np.testing.assert_array_equal(u, [0.0, 0.0])
 
 
-@pytest.mark.parametrize("bad", ["p", "u_nom", "alpha", "center", "velocity"])
+@pytest.mark.parametrize("bad", ["p", "u_nom", "alpha", "center", "velocity", "radius"])
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("u_nom", [[0.5, 0.0], [-0.3, 0.0]], ids=["binding", "feasible"])
 def test_non_finite_inputs_brake_and_report(bad, value, u_nom):
     # 'feasible': the nominal satisfies the barrier, so the fast path must catch it too.
     qp = CbfQp(1, V_MAX)
     args = dict(p=np.zeros(2), u_nom=np.array(u_nom), centers=np.array([[3.0, 0.0]]),
-                velocities=np.zeros((1, 2)), alpha=0.3)
+                velocities=np.zeros((1, 2)), radius=np.array([0.8]), alpha=0.3)
     key = {"center": "centers", "velocity": "velocities"}.get(bad, bad)
     if key == "alpha":
         args["alpha"] = value
@@ -114,7 +114,7 @@ def test_non_finite_inputs_brake_and_report(bad, value, u_nom):
         args[key] = args[key].copy()
         args[key].flat[0] = value
     u, status = solve_cbf_qp(qp, args["p"], args["u_nom"], args["centers"], args["velocities"],
-                             np.array([0.8]), args["alpha"])
+                             args["radius"], args["alpha"])
     assert status == QpStatus.BAD_INPUT
     np.testing.assert_array_equal(u, [0.0, 0.0])
 

@@ -173,7 +173,7 @@ def test_barrier_rows_are_the_rows_of_cbf_constraints():
         A, b = cbf_constraints(p, c, v, r, alpha)
         rows = np.array(barrier_rows(p, c, v, r, alpha)).reshape(-1, 3)
         np.testing.assert_array_equal(rows[:, :2], A)  # the same arithmetic, bit for bit
-        np.testing.assert_allclose(rows[:, 2], b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(rows[:, 2], b)
     rows = barrier_rows([0.0, 0.0], np.array([[2.0, 0.0], [0.0, -3.0]]), np.zeros((2, 2)), 0.5,
                         1.0)  # a scalar radius applies to every obstacle
     assert rows == [(-4.0, 0.0, -3.75), (0.0, 6.0, -8.75)]

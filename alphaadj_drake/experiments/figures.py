@@ -216,7 +216,7 @@ def risk_examples(out_path: Path, artifact: Optional[dict], source: str) -> Path
         ax.set_title(f"{name} (r={r:.2f}), t={t:.1f} s", fontsize=9)
         ax.set_axis_off()
     h, w = picks[0][1][1].shape[:2]
-    fig.suptitle(f"Egocentric frames ({w}x{h}, as the risk model read them) and their "
+    fig.suptitle(f"Egocentric frames ({w}x{h}, as rendered for the risk model) and their "
                  f"estimated risk ({source})", fontsize=9)
     fig.tight_layout()
     fig.savefig(out_path, dpi=DPI)

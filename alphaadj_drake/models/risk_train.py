@@ -281,7 +281,7 @@ def write_model_card(out_file: Path, summary: dict) -> None:
         "two logits (a, b), r = sigmoid(a) sigmoid(b): b is a gate trained on label > 0.",
         f"- Weights: `{out_file.name}`, {summary['weights_bytes']} bytes (float32 safetensors).",
         "- Frame size in the loop: `EmbeddedRiskModel.image_size` "
-        f"({emb.INPUT_W}x{emb.INPUT_H}, the input size, rendered directly) unless "
+        f"({'x'.join(map(str, emb.EmbeddedRiskModel.image_size))}) unless "
         "camera.width/height are set; check a retrained model there with `make-risk-data` at "
         "that size and `eval-risk`.",
         f"- Inference, one CPU thread, 320x240 frame: median "

@@ -148,26 +148,27 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
     ux, uy = float(u_nom[0]), float(u_nom[1])
     alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
     rows = barrier_rows(p, centers, velocities, radii_sum, alpha_c)
-    # A sum is finite only if every term is (a NaN or an inf anywhere poisons it).
-    if not math.isfinite(sum(ax + ay + b for ax, ay, b in rows) + ux + uy + alpha):
+    # A sum is finite only if every term is (a NaN or an inf anywhere poisons it; so does an
+    # overflow, which only absurd inputs reach).
+    if not math.isfinite(sum(ax + ay + b_j for ax, ay, b_j in rows) + ux + uy + alpha):
         return np.zeros(2), QpStatus.BAD_INPUT
     speed_nom = math.hypot(ux, uy)
     # The nominal caps its speed at the same v_max, up to rounding: allow that ulp.
-    if speed_nom <= qp.v_max * (1.0 + 1e-9) and all(ax * ux + ay * uy >= b
-                                                     for ax, ay, b in rows):
+    if speed_nom <= qp.v_max * (1.0 + 1e-9) and all(ax * ux + ay * uy >= b_j
+                                                     for ax, ay, b_j in rows):
         return u_nom * min(1.0, qp.v_max / max(speed_nom, 1e-300)), QpStatus.SOLVED
-    unit = []
-    for ax, ay, b in rows:
+    scaled = []
+    for ax, ay, b_j in rows:
         norm = math.hypot(ax, ay)
         if norm < 1e-9:
-            if b > 0.0:
+            if b_j > 0.0:
                 return np.zeros(2), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
-            unit.append((ax, ay, b))
+            scaled.append((ax, ay, b_j))
         else:
             scale = 1.0 / norm
-            unit.append((ax * scale, ay * scale, b * scale))
-    rows = np.array(unit).reshape(-1, 3)
-    A, b = rows[:, :2], rows[:, 2]
+            scaled.append((ax * scale, ay * scale, b_j * scale))
+    scaled_rows = np.array(scaled).reshape(-1, 3)
+    A, b = scaled_rows[:, :2], scaled_rows[:, 2]
     u, status = qp.solve(u_nom, A, b)
     if u is None:
         u, status = qp.solve_relaxed(u_nom, A, b)
