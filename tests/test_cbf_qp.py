@@ -177,3 +177,16 @@ def test_feasible_nominal_is_returned_as_the_optimum_even_one_ulp_over_v_max():
     u, status = solve_cbf_qp(qp, [0.0, 0.0], [V_MAX, 0.0], center, vel, r, 0.05)
     assert status == QpStatus.SOLVED and A[0] @ [V_MAX, 0.0] < b[0]
     assert A[0] @ u >= b[0] - 1e-6 and u[0] < V_MAX - 0.1
+
+
+def test_rows_that_hold_on_the_whole_speed_disc_leave_the_answer_unchanged():
+    # Far obstacles give unit rows with b <= -v_max: they cannot bind, and are left out.
+    qp = CbfQp(3, V_MAX)
+    centers = np.array([[6.0, 0.5], [-5.0, 4.0], [1.4, 0.0]])
+    r = np.full(3, 0.8)
+    for u_nom in ([0.9, 0.2], [0.4, 0.1], [-0.7, 0.6]):
+        u, status = solve_cbf_qp(qp, np.zeros(2), np.array(u_nom), centers, np.zeros((3, 2)), r,
+                                 0.5)
+        A, b = cbf_constraints(np.zeros(2), centers, np.zeros((3, 2)), r, 0.5)
+        assert status == QpStatus.SOLVED
+        np.testing.assert_allclose(u, exact_cbf_qp(np.array(u_nom), A, b, V_MAX), atol=1e-4)

@@ -166,7 +166,9 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
             scaled.append((ax, ay, b_j))
         else:
             scale = 1.0 / norm
-            scaled.append((ax * scale, ay * scale, b_j * scale))
+            # A unit row with b <= -v_max holds on the whole speed disc: leave it out (b = -inf).
+            b_j = b_j * scale if b_j * scale > -qp.v_max else -math.inf
+            scaled.append((ax * scale, ay * scale, b_j))
     scaled_rows = np.array(scaled).reshape(-1, 3)
     A, b = scaled_rows[:, :2], scaled_rows[:, 2]
     u, status = qp.solve(u_nom, A, b)
