@@ -167,13 +167,17 @@ def test_closest_geometry_loop_matches_the_vectorised_definition():
     assert all(math.isnan(x) for x in closest_geometry([0.0, 0.0], c, [0.5, 0.5], [0.3, 0.3]))
 
 
-def test_barrier_rows_are_the_rows_of_cbf_constraints():
+def test_barrier_rows_follow_the_cbf_condition():
     from alphaadj_drake.systems.cbf_qp_controller import barrier_rows, cbf_constraints
     for p, _, c, v, r, alpha in _random_layouts(1):
-        A, b = cbf_constraints(p, c, v, r, alpha)
+        d = p - c  # A_j = 2 (p - c_j), b_j = A_j . c_dot_j - alpha h_j
+        h = np.sum(d * d, axis=1) - r ** 2
         rows = np.array(barrier_rows(p, c, v, r, alpha)).reshape(-1, 3)
-        np.testing.assert_array_equal(rows[:, :2], A)  # the same arithmetic, bit for bit
-        np.testing.assert_array_equal(rows[:, 2], b)
+        np.testing.assert_allclose(rows[:, :2], 2 * d, rtol=1e-15)
+        np.testing.assert_allclose(rows[:, 2], np.sum(2 * d * v, axis=1) - alpha * h,
+                                   rtol=1e-12, atol=1e-12)
+        A, b = cbf_constraints(p, c, v, r, alpha)
+        assert A.shape == (len(c), 2) and b.shape == (len(c),)
     rows = barrier_rows([0.0, 0.0], np.array([[2.0, 0.0], [0.0, -3.0]]), np.zeros((2, 2)), 0.5,
                         1.0)  # a scalar radius applies to every obstacle
     assert rows == [(-4.0, 0.0, -3.75), (0.0, 6.0, -8.75)]

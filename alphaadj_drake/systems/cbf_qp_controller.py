@@ -35,13 +35,24 @@ class QpStatus(enum.IntEnum):
     BAD_INPUT = 3          # a non-finite input; u = 0
 
 
+def barrier_rows(p, centers, velocities, radii_sum, alpha) -> list[tuple[float, float, float]]:
+    """The CBF rows a_j . u >= b_j, a_j = 2 (p - c_j), b_j = a_j . c_dot_j - alpha h_j, as
+    (a_x, a_y, b) floats, one obstacle at a time (n is small: a loop beats numpy here)."""
+    px, py = float(p[0]), float(p[1])
+    c = np.asarray(centers, float).reshape(-1, 2).tolist()
+    v = np.asarray(velocities, float).reshape(-1, 2).tolist()
+    rows = []
+    for (cx, cy), (vx, vy), r_j in zip(c, v, per_obstacle(radii_sum, len(c)), strict=True):
+        dx, dy = px - cx, py - cy
+        ax, ay = 2.0 * dx, 2.0 * dy
+        rows.append((ax, ay, (ax * vx + ay * vy) - alpha * (dx * dx + dy * dy - r_j * r_j)))
+    return rows
+
+
 def cbf_constraints(p, centers, velocities, radii_sum, alpha):
-    """Rows of A u >= b: A_j = 2 (p - c_j)^T, b_j = -alpha h_j + 2 (p - c_j)^T c_dot_j."""
-    d = np.asarray(p[:2], float) - np.asarray(centers, float).reshape(-1, 2)
-    A = 2.0 * d
-    h = (d * d).sum(axis=1) - np.asarray(radii_sum, float) ** 2
-    b = (A * np.asarray(velocities, float).reshape(-1, 2)).sum(axis=1) - alpha * h
-    return A, b
+    """The rows of barrier_rows as arrays: A u >= b with A (n, 2) and b (n,)."""
+    rows = np.array(barrier_rows(p, centers, velocities, radii_sum, alpha)).reshape(-1, 3)
+    return rows[:, :2], rows[:, 2]
 
 
 class CbfQp:
@@ -117,23 +128,6 @@ class CbfQp:
         if not math.isfinite(u[0] + u[1]):
             return np.zeros(2), QpStatus.FALLBACK_BRAKE
         return u, QpStatus.FALLBACK_ESCAPE
-
-
-def barrier_rows(p, centers, velocities, radii_sum, alpha) -> list[tuple[float, float, float]]:
-    """The rows of cbf_constraints as (a_x, a_y, b) floats, one obstacle at a time.
-
-    The same arithmetic as cbf_constraints; n is small, so a plain loop is faster
-    than building A and b with numpy.
-    """
-    px, py = float(p[0]), float(p[1])
-    c = np.asarray(centers, float).reshape(-1, 2).tolist()
-    v = np.asarray(velocities, float).reshape(-1, 2).tolist()
-    rows = []
-    for (cx, cy), (vx, vy), r_j in zip(c, v, per_obstacle(radii_sum, len(c)), strict=True):
-        dx, dy = px - cx, py - cy
-        ax, ay = 2.0 * dx, 2.0 * dy
-        rows.append((ax, ay, (ax * vx + ay * vy) - alpha * (dx * dx + dy * dy - r_j * r_j)))
-    return rows
 
 
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha):
