@@ -12,8 +12,9 @@ from alphaadj_drake.diagrams.scene import (
     COURSE_X,
     COURSE_Y,
     FrameRenderer,
+    _obj_text,
+    _polygons,
     add_scene,
-    boxes_obj,
     obstacle_state_vector,
     warehouse_parts,
 )
@@ -122,9 +123,9 @@ def test_warehouse_keeps_the_course_free():
             assert lo_z >= -0.1 - 1e-9
 
 
-def test_boxes_obj_has_outward_normals():
+def test_box_obj_has_outward_normals():
     part = warehouse_parts()[0]
-    text = boxes_obj([part])
+    text = _obj_text(_polygons(part))
     v = np.array([[float(x) for x in line.split()[1:]] for line in text.splitlines()
                   if line.startswith("v ")])
     n = np.array([[float(x) for x in line.split()[1:]] for line in text.splitlines()

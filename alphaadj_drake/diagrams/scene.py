@@ -423,11 +423,6 @@ def _obj_text(faces, texcoords=None) -> str:
     return "\n".join(v_lines + vn_lines + vt_lines + f_lines) + "\n"
 
 
-def boxes_obj(parts: list[Part]) -> str:
-    """Wavefront OBJ text of the given box and cylinder parts, in world coordinates, with normals."""
-    return _obj_text([face for part in parts for face in _polygons(part)])
-
-
 def _camera_mesh(parts: list[Part], faces_of: dict, eye=None) -> Mesh:
     """``parts`` (faces in ``faces_of[id(part)]``) as one textured mesh: one draw call.
 

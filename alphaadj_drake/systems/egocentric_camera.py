@@ -54,8 +54,7 @@ def camera_pose_in_robot(params: CameraParams) -> RigidTransform:
 
 def make_render_cameras(params: CameraParams, renderer_name: str = RENDERER_NAME):
     """The colour camera of ``params`` and a matching depth camera (never read)."""
-    params.validate()
-    params = params.resolved()
+    params = params.resolved()  # validates
     info = CameraInfo(width=params.width, height=params.height,
                       fov_y=math.radians(params.fov_y_deg))
     core = RenderCameraCore(renderer_name, info, ClippingRange(CLIP_NEAR_M, CLIP_FAR_M),
