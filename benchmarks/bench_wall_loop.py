@@ -16,7 +16,6 @@ import sys
 import time
 import urllib.request
 
-import numpy as np
 from tiny_server import start_tiny_server
 
 
@@ -33,50 +32,21 @@ def wait_healthy(url: str, timeout_s: float = 120.0) -> None:
 
 
 def run(url: str, seconds: float, env: str) -> dict:
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import EventStatus
-
-    from alphaadj_drake.diagrams.navigation import build_navigation_diagram
+    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
     from alphaadj_drake.models.http_client import HttpRiskModel
-    from alphaadj_drake.params import CONTROL_DT, AlphaAdjParams
+    from alphaadj_drake.params import CONTROL_DT
     from alphaadj_drake.scenarios.schema import load_scenario
 
     scenario = load_scenario("cluttered")
     scenario.goal = [60.0, 0.0]  # run the whole time
     scenario.max_steps = int(round(seconds / CONTROL_DT))
-    params = AlphaAdjParams()
-    params.latency.mode = "wall"
     model = HttpRiskModel(url, timeout_s=2.0)
-    h = build_navigation_diagram(scenario, "alphaadj", model, params, env=env)
-    simulator = Simulator(h.diagram)
-    lags, inner = [], h.monitor.simulator_monitor()
-    t0 = [None]
-
-    def monitor(root_context):
-        now = time.perf_counter()
-        t = root_context.get_time()
-        if t0[0] is None:
-            t0[0] = now - t
-        lags.append((now - t0[0]) - t)
-        return inner(root_context) if h.monitor.outcome is not None else EventStatus.Succeeded()
-
-    simulator.set_monitor(monitor)
-    simulator.set_target_realtime_rate(1.0)
-    h.warm_up(simulator.get_mutable_context())
-    simulator.Initialize()
-    simulator.ResetStatistics()
-    start = time.perf_counter()
-    simulator.AdvanceTo(scenario.max_steps * CONTROL_DT)
-    wall = time.perf_counter() - start
-    counters = h.estimator.counters(h.estimator.GetMyContextFromRoot(simulator.get_context()))
-    h.estimator.close()
-    model.close()
-    steps = h.monitor.trajectory()["t"].size - 1
-    lags = np.array(lags[1:])
-    return {"steps": steps, "wall_s": wall, "rate_hz": steps / wall,
-            "lag_max_ms": 1000 * float(np.max(lags)), "lag_p99_ms": 1000 * float(np.percentile(lags, 99)),
-            "requests": counters.requests, "valid": counters.valid, "invalid": counters.invalid,
-            "latency_p50_ms": float(np.median(h.estimator.latencies_ms)) if h.estimator.latencies_ms else None}
+    try:
+        r = run_rollout(RolloutConfig(scenario=scenario, env=env, latency="wall",
+                                      randomize=False), risk_model=model)
+    finally:
+        model.close()
+    return r.metrics
 
 
 def main(argv=None) -> int:
@@ -99,10 +69,12 @@ def main(argv=None) -> int:
           f"({args.mode}) over HTTP at {url}; env {args.env}")
     print("| figure | measured | goal |")
     print("| --- | --- | --- |")
-    print(f"| control rate in wall mode | {r['rate_hz']:.2f} Hz over {r['wall_s']:.1f} s | 60.0 Hz |")
-    print(f"| worst step lag (p99) | {r['lag_max_ms']:.2f} ms ({r['lag_p99_ms']:.2f} ms) | <= 5 ms |")
-    print(f"| VLM requests valid/invalid | {r['valid']}/{r['invalid']} of {r['requests']}, "
-          f"p50 {r['latency_p50_ms']} ms | |")
+    print(f"| control rate in wall mode | {r['control_rate_hz']:.2f} Hz over {r['steps']} steps "
+          "| 60.0 Hz |")
+    print(f"| worst step lag (p99) | {r['wall_lag_max_ms']:.2f} ms ({r['wall_lag_p99_ms']:.2f} ms) "
+          "| <= 5 ms |")
+    print(f"| VLM requests valid/invalid | {r['vlm_valid']}/{r['vlm_invalid']} of "
+          f"{r['vlm_requests']}, p50 {r['latency_ms']['p50']} ms | |")
     return 0
 
 

@@ -1,5 +1,6 @@
 """The asynchronous risk block inside the built diagram: hold, staleness, latency modes, faults."""
 
+import gc
 import threading
 import time
 
@@ -7,7 +8,12 @@ import numpy as np
 import pytest
 from fake_backends import ConstantRisk, HangingRisk, ScriptedRisk, SlowOracle
 
-from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+from alphaadj_drake.diagrams.rollout import (
+    RolloutConfig,
+    gc_frozen,
+    run_rollout,
+    wall_lag_monitor,
+)
 from alphaadj_drake.models.base import RiskModel, RiskResult
 from alphaadj_drake.models.oracle import OracleRiskModel
 from alphaadj_drake.params import AlphaAdjParams
@@ -168,10 +174,59 @@ def test_wall_mode_survives_the_http_server_dying_mid_run():
     assert m["vlm_valid"] >= 1, "the server answered before it died"
     assert m["vlm_invalid"] >= 1, "and failed after"
     assert wall >= 0.9 * m["sim_time_s"], "wall mode runs at real time"
+    assert m["wall_lag_p99_ms"] <= m["wall_lag_max_ms"] < 1e3 * m["sim_time_s"]
     # After the server died and T_stale passed, the block is stale and the hard cap rules.
     late = t["t"] > 2.0 + 0.5 + p.fusion.t_stale + 0.5
     assert late.any() and np.all(t["stale"][late] == 1.0)
     np.testing.assert_array_equal(t["alpha_final"][late], t["alpha_cap_hard"][late])
+
+
+class _Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def get_time(self):
+        return self.t
+
+
+def test_wall_lag_monitor_measures_lateness_against_real_time():
+    calls = []
+    monitor, lags_s = wall_lag_monitor(lambda ctx: calls.append(ctx.get_time()) or "status")
+    clock = _Clock()
+    assert monitor(clock) == "status"  # the first call starts the clock
+    for step in range(1, 4):
+        clock.t = step * 0.02
+        time.sleep(0.08 if step == 2 else 0.0)
+        assert monitor(clock) == "status"
+    assert calls == [0.0, 0.02, 0.04, 0.06]
+    assert len(lags_s) == 3
+    # Step 1 ends 20 ms early; step 2, after an 80 ms stall, 40 ms late; step 3 still 20 ms late.
+    assert lags_s[0] < 0.0
+    assert 0.038 < lags_s[1] < 0.2
+    assert lags_s[2] == pytest.approx(lags_s[1] - 0.02, abs=0.01)
+
+
+def test_gc_frozen_freezes_for_the_run_and_leaves_a_callers_freeze_alone():
+    assert gc.get_freeze_count() == 0
+    with gc_frozen():
+        assert gc.get_freeze_count() > 0
+    assert gc.get_freeze_count() == 0
+    gc.freeze()
+    try:
+        frozen = gc.get_freeze_count()
+        with gc_frozen():
+            pass
+        assert gc.get_freeze_count() == frozen
+    finally:
+        gc.unfreeze()
+
+
+def test_modeled_rollout_has_no_wall_lag_and_restores_the_gc():
+    scenario = Scenario(name="short", start=[0.0, 0.0, 0.0], goal=[1.0, 0.0], obstacles=[],
+                        max_steps=30)
+    m = run_rollout(RolloutConfig(scenario=scenario)).metrics
+    assert m["wall_lag_max_ms"] is None and m["wall_lag_p99_ms"] is None
+    assert gc.get_freeze_count() == 0
 
 
 class _ThreadRecorder(OracleRiskModel):

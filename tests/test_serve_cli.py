@@ -5,6 +5,7 @@ import os
 os.environ["HF_HUB_OFFLINE"] = "1"
 
 import argparse  # noqa: E402
+import gc  # noqa: E402
 import json  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
@@ -39,6 +40,20 @@ def test_defaults():
 def test_bad_options_exit_2_with_a_message(argv, message, capsys):
     assert server.run(parse(argv)) == 2
     assert message in capsys.readouterr().err
+
+
+def test_serve_freezes_the_loaded_model_out_of_the_gc_while_serving(monkeypatch):
+    seen = {}
+
+    def fake_serve(coroutine):
+        coroutine.close()
+        seen["frozen"] = gc.get_freeze_count()
+    monkeypatch.setattr(server.asyncio, "run", fake_serve)
+    try:
+        assert server.run(parse(["--backend", "embedded", "--port", "0"])) == 0
+    finally:
+        gc.unfreeze()
+    assert seen["frozen"] > 0
 
 
 @pytest.mark.parametrize("argv", [["--backend", "gpt"], ["--quant", "8bit"],

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses as dc
+import gc
 import math
 import time
 from typing import Optional, Union
@@ -44,6 +46,44 @@ def apply_latency_spec(spec: str, params: AlphaAdjParams) -> AlphaAdjParams:
         raise ValueError(f"unknown latency {spec!r}: use one of {LATENCY_HELP}")
     params.latency.validate()
     return params
+
+
+@contextlib.contextmanager
+def gc_frozen():
+    """Keeps the objects alive on entry out of the cyclic GC's scans until exit.
+
+    A full collection scans every tracked object: about 25 ms with Drake and aiohttp
+    loaded, about 100 ms with torch, which in wall mode is a run of missed control steps.
+    Objects made inside are still collected; on exit the frozen ones return to the oldest
+    generation. Where the caller froze the heap already, its freeze is left alone.
+    """
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+def wall_lag_monitor(inner):
+    """Wraps a Simulator monitor; ``lags_s`` collects each step's lag behind real time (s).
+
+    The clock starts at the first call, so a lag is how much later than its deadline
+    (first step + t) a step ended.
+    """
+    lags_s: list[float] = []
+    origin = []
+
+    def monitor(root_context):
+        now, t = time.perf_counter(), root_context.get_time()
+        if origin:
+            lags_s.append(now - origin[0] - t)
+        else:
+            origin.append(now - t)
+        return inner(root_context)
+    return monitor, lags_s
 
 
 class UnusedRiskModel(RiskModel):
@@ -145,15 +185,20 @@ def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None
             record_frames=config.record_frames, meshcat=meshcat)
         wall_start = time.perf_counter()
         simulator = Simulator(handles.diagram)
-        simulator.set_monitor(handles.monitor.simulator_monitor())
+        lags_s: list[float] = []
         if params.latency.mode == "wall":
+            step_monitor, lags_s = wall_lag_monitor(handles.monitor.simulator_monitor())
+            simulator.set_monitor(step_monitor)
             simulator.set_target_realtime_rate(1.0)
             handles.warm_up(simulator.get_mutable_context())
-        simulator.Initialize()
-        simulator.ResetStatistics()
-        run_start = time.perf_counter()
-        simulator.AdvanceTo(scenario.max_steps * CONTROL_DT + 0.5 * CONTROL_DT)
-        run_wall = time.perf_counter() - run_start
+        else:
+            simulator.set_monitor(handles.monitor.simulator_monitor())
+        with gc_frozen():
+            simulator.Initialize()
+            simulator.ResetStatistics()
+            run_start = time.perf_counter()
+            simulator.AdvanceTo(scenario.max_steps * CONTROL_DT + 0.5 * CONTROL_DT)
+            run_wall = time.perf_counter() - run_start
         monitor = handles.monitor
         traj = monitor.trajectory()
         outcome = monitor.outcome or "timeout"
@@ -177,6 +222,9 @@ def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None
             "latency_ms": {"p50": _percentile(lat, 50), "p95": _percentile(lat, 95)},
             "wall_time_s": time.perf_counter() - wall_start,
             "realtime_factor": (metrics["sim_time_s"] / run_wall) if run_wall > 0 else None,
+            # Wall mode only: how late the latest step ended, against its real-time deadline.
+            "wall_lag_max_ms": 1e3 * max(lags_s) if lags_s else None,
+            "wall_lag_p99_ms": _percentile(np.array(lags_s) * 1e3, 99),
         })
         frames = est.recorded_frames() if config.record_frames else []
         return RolloutResult(config, scenario, metrics, traj, frames)

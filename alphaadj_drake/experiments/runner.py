@@ -44,12 +44,12 @@ METRIC_COLUMNS = (
     "control_rate_hz", "stale_fraction", "mean_alpha_final", "qp_failures",
     "vlm_requests", "vlm_valid", "vlm_invalid", "latency_ms_p50", "latency_ms_p95",
     "wall_time_s", "risk_backend", "min_h", "sim_time_s", "vlm_skipped_busy", "vlm_timeouts",
-    "vlm_errors", "realtime_factor",
+    "vlm_errors", "realtime_factor", "wall_lag_max_ms", "wall_lag_p99_ms",
 )
 EXTRA_COLUMNS = ("params_sha", "error")
 COLUMNS = KEY_COLUMNS + METRIC_COLUMNS + EXTRA_COLUMNS
 # Measured on the host's clock: they differ between otherwise identical runs.
-WALL_CLOCK_COLUMNS = ("wall_time_s", "realtime_factor")
+WALL_CLOCK_COLUMNS = ("wall_time_s", "realtime_factor", "wall_lag_max_ms", "wall_lag_p99_ms")
 DETERMINISTIC_COLUMNS = tuple(c for c in COLUMNS if c not in WALL_CLOCK_COLUMNS)
 
 _INT_COLUMNS = {"seed", "steps", "qp_failures", "vlm_requests", "vlm_valid", "vlm_invalid",

@@ -25,6 +25,7 @@ import base64
 import binascii
 import concurrent.futures
 import dataclasses as dc
+import gc
 import io
 import json
 import logging
@@ -600,6 +601,11 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, OSError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    # The loaded model's objects live as long as the process: take them out of the cyclic GC's
+    # scans. Else a full collection over them (~420k objects with the tiny LLaVA) stalls every
+    # request for about 300 ms, once in each 20 s of a 32-client soak.
+    gc.collect()
+    gc.freeze()
     app = make_app(model, max_body_bytes=int(args.max_body_mb * MIB), close_model=True)
     try:
         asyncio.run(_serve_forever(app, args.host, args.port))
