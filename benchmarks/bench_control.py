@@ -49,30 +49,35 @@ def rollout_qp_states(scenario_name: str = "cluttered"):
     return states
 
 
-def time_qp(states, n: int):
-    """Per state: our QP step and the exact solver (interleaved, same machine load), us; and
-    whether the state binds (u_nom is infeasible, so the program is solved) and whether a
-    barrier row does (else only the speed limit)."""
+def time_qp(states, n: int, passes: int = 5):
+    """Per pass and state: our QP step and the exact solver (interleaved, same machine load),
+    us, as (passes, states) arrays; and per state whether it binds (u_nom is infeasible, so the
+    program is solved) and whether a barrier row does (else only the speed limit)."""
     from qp_reference import exact_cbf_qp
 
     from alphaadj_drake.params import AlphaAdjParams
     from alphaadj_drake.systems.cbf_qp_controller import CbfQp, cbf_constraints, solve_cbf_qp
     qp = CbfQp(n, AlphaAdjParams().cbf.v_max)
-    t_qp, t_exact, binding, row_binding = [], [], [], []
-    for p, u_nom, c, v, r, a in states:
-        t0 = time.perf_counter()
-        solve_cbf_qp(qp, p, u_nom, c, v, r, a)
-        t1 = time.perf_counter()
-        A, b = cbf_constraints(p, c, v, r, a)
-        exact_cbf_qp(u_nom, A, b, qp.v_max)
-        t2 = time.perf_counter()
-        t_qp.append(t1 - t0)
-        t_exact.append(t2 - t1)
-        # Where u_nom is infeasible the program is solved; elsewhere u_nom is returned.
-        row_binding.append(bool(np.any(A @ u_nom < b)))
-        binding.append(np.hypot(*u_nom) > qp.v_max * (1 + 1e-9) or row_binding[-1])
-    return (np.array(t_qp) * 1e6, np.array(t_exact) * 1e6, np.array(binding),
-            np.array(row_binding))
+    rows = [cbf_constraints(p, c, v, r, a) for p, _, c, v, r, a in states]
+    t_qp, t_exact = np.zeros((passes, len(states))), np.zeros((passes, len(states)))
+    for k in range(passes):
+        for i, ((p, u_nom, c, v, r, a), (A, b)) in enumerate(zip(states, rows, strict=True)):
+            t0 = time.perf_counter()
+            solve_cbf_qp(qp, p, u_nom, c, v, r, a)
+            t1 = time.perf_counter()
+            exact_cbf_qp(u_nom, A, b, qp.v_max)
+            t2 = time.perf_counter()
+            t_qp[k, i], t_exact[k, i] = t1 - t0, t2 - t1
+    # Where u_nom is infeasible the program is solved; elsewhere u_nom is returned.
+    row_binding = np.array([bool(np.any(A @ s[1] < b)) for s, (A, b) in zip(states, rows, strict=True)])
+    binding = np.array([np.hypot(*s[1]) > qp.v_max * (1 + 1e-9) for s in states]) | row_binding
+    return t_qp * 1e6, t_exact * 1e6, binding, row_binding
+
+
+def tail(t) -> str:
+    """The p99 over states of each state's median over the passes: the code's own tail, with
+    the machine's one-off preemptions (which the pooled p99 includes) taken out."""
+    return f"{np.percentile(np.median(t, axis=0), 99):.1f} us"
 
 
 def control_step(samples: int):
@@ -122,20 +127,24 @@ def main(argv=None) -> int:
     rows = []
     ref_qp = reference_ms()
     qp, exact, binding, row_binding = qp_step(samples)
-    rows.append(("CBF-QP step, 4 obstacles, median / p99",
+    passes = len(qp)
+    rows.append((f"CBF-QP step, 4 obstacles, median / p99 ({passes} passes pooled)",
                  f"{np.median(qp):.1f} / {np.percentile(qp, 99):.1f} us", "<= 60 / 150 us",
+                 f"p99 of per-state medians {tail(qp)}; "
                  f"{np.median(qp) / np.median(exact):.2f}x the exact 2-D solver "
                  f"({np.median(exact):.1f} us); {100 * binding.mean():.0f}% of states bind "
                  f"({100 * row_binding.mean():.1f}% on a barrier, the rest on the speed limit "
                  f"only); machine ref {ref_qp:.1f} ms"))
-    qb, eb = qp[binding], exact[binding]
+    qb, eb = qp[:, binding], exact[:, binding]
     rows.append(("  of which binding (Clarabel solves), median / p99",
                  f"{np.median(qb):.1f} / {np.percentile(qb, 99):.1f} us", "",
+                 f"p99 of per-state medians {tail(qb)}; "
                  f"{np.median(qb) / np.median(eb):.2f}x the exact solver on the same states"))
     states = rollout_qp_states()
     qr, er, br, rbr = time_qp(states, len(states[0][4]))
     rows.append((f"  same, the {len(states)} states of a cluttered rollout, median / p99",
                  f"{np.median(qr):.1f} / {np.percentile(qr, 99):.1f} us", "",
+                 f"p99 of per-state medians {tail(qr)}; "
                  f"{np.median(qr) / np.median(er):.2f}x the exact solver; "
                  f"{100 * br.mean():.0f}% bind ({100 * rbr.mean():.0f}% on a barrier)"))
     ref_step = reference_ms()

@@ -13,7 +13,6 @@ from alphaadj_drake.experiments.monte_carlo import (
     analytic_clearances,
     layout_problem,
     motion_kind,
-    peak_speed,
     random_layout,
     run_monte_carlo,
     summarize,
@@ -89,16 +88,16 @@ def test_batch_runs_every_layout_and_cross_checks_agree(batch):
         assert r.qp_fail_steps == sum(c for k, c in r.qp_status_counts.items() if k != 0)
         if r.outcome == "collision":
             assert r.min_clearance_m < 0.0 and r.collision is not None
-        fastest = max(peak_speed(ob) for ob in random_layout(r.seed).obstacles)
+        fastest = max(ob.motion.peak_speed() for ob in random_layout(r.seed).obstacles)
         assert r.fast_mover == (fastest > 0.5)
     assert s["layouts_movers_within_v_max"] == sum(not r.fast_mover for r in results)
 
 
 def test_peak_speed_of_each_motion():
     dyn = load_scenario("dynamic").obstacles        # paper: 1.2 m x 0.55 and 1.5 m x 0.85 rad/s
-    assert [peak_speed(ob) for ob in dyn] == pytest.approx([0.66, 1.275])
+    assert [ob.motion.peak_speed() for ob in dyn] == pytest.approx([0.66, 1.275])
     frontal = load_scenario("dynamic_frontal").obstacles
-    assert max(peak_speed(ob) for ob in frontal) == pytest.approx(0.35)
+    assert max(ob.motion.peak_speed() for ob in frontal) == pytest.approx(0.35)
 
 
 @pytest.mark.xfail(strict=True, reason=(

@@ -124,16 +124,6 @@ def motion_kind(ob: Obstacle) -> str:
     return {Static: "static", SinusoidY: "sinusoid", Linear: "linear"}[type(ob.motion)]
 
 
-def peak_speed(ob: Obstacle) -> float:
-    """The obstacle's highest speed over time (m/s)."""
-    m = ob.motion
-    if isinstance(m, SinusoidY):
-        return abs(m.amplitude * m.omega)
-    if isinstance(m, Linear):
-        return float(np.hypot(*m.velocity))
-    return 0.0
-
-
 # ---- SceneGraph cross-check ---------------------------------------------------------------
 class SceneGraphDistances:
     """Signed robot-obstacle distances from SceneGraph for given (pose, obstacle states)."""
@@ -318,7 +308,7 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
         qp_status_counts={int(s): int(c) for s, c in Counter(status.tolist()).items()},
         vlm_valid=m["vlm_valid"], stale_fraction=m["stale_fraction"], xcheck=xcheck,
         wall_s=time.perf_counter() - started, collision=collision,
-        fast_mover=any(peak_speed(ob) > params.cbf.v_max for ob in scenario.obstacles))
+        fast_mover=any(ob.motion.peak_speed() > params.cbf.v_max for ob in scenario.obstacles))
 
 
 def _run_one(seed: int, options: dict) -> LayoutResult:

@@ -9,6 +9,7 @@ omega: 0.55}`` or ``motion: !Linear {velocity: [-0.35, 0.0]}``.
 
 import copy
 import dataclasses as dc
+import math
 import typing
 from pathlib import Path
 
@@ -27,6 +28,9 @@ ENVIRONMENTS = ("toy", "warehouse")
 class Static:
     """An obstacle that does not move."""
 
+    def peak_speed(self) -> float:
+        return 0.0
+
 
 @dc.dataclass
 class SinusoidY:
@@ -36,12 +40,19 @@ class SinusoidY:
     omega: float = 0.0
     phase: float = 0.0
 
+    def peak_speed(self) -> float:
+        """The highest speed over time (m/s)."""
+        return abs(self.amplitude * self.omega)
+
 
 @dc.dataclass
 class Linear:
     """c(t) = c0 + velocity * t."""
 
     velocity: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+
+    def peak_speed(self) -> float:
+        return math.hypot(*self.velocity)
 
 
 Motion = typing.Union[Static, SinusoidY, Linear]
@@ -168,7 +179,7 @@ class ObstacleMotion:
             elif isinstance(m, Linear):
                 self.linear_v[j] = m.velocity
 
-        self.static = not (np.any(self.amp * self.omega) or np.any(self.linear_v))
+        self.static = not any(ob.motion.peak_speed() for ob in obstacles)
         self._static_packed = np.concatenate(self.states(0.0), axis=1).reshape(-1)
 
     def packed(self, t: float) -> np.ndarray:
