@@ -58,17 +58,18 @@ def time_qp(states, n: int, passes: int = 5):
     from alphaadj_drake.params import AlphaAdjParams
     from alphaadj_drake.systems.cbf_qp_controller import CbfQp, cbf_constraints, solve_cbf_qp
     qp = CbfQp(n, AlphaAdjParams().cbf.v_max)
-    rows = [cbf_constraints(p, c, v, r, a) for p, _, c, v, r, a in states]
     t_qp, t_exact = np.zeros((passes, len(states))), np.zeros((passes, len(states)))
     for k in range(passes):
-        for i, ((p, u_nom, c, v, r, a), (A, b)) in enumerate(zip(states, rows, strict=True)):
+        for i, (p, u_nom, c, v, r, a) in enumerate(states):
             t0 = time.perf_counter()
             solve_cbf_qp(qp, p, u_nom, c, v, r, a)
             t1 = time.perf_counter()
+            A, b = cbf_constraints(p, c, v, r, a)  # both sides build their rows
             exact_cbf_qp(u_nom, A, b, qp.v_max)
             t2 = time.perf_counter()
             t_qp[k, i], t_exact[k, i] = t1 - t0, t2 - t1
     # Where u_nom is infeasible the program is solved; elsewhere u_nom is returned.
+    rows = [cbf_constraints(p, c, v, r, a) for p, _, c, v, r, a in states]
     row_binding = np.array([bool(np.any(A @ s[1] < b)) for s, (A, b) in zip(states, rows, strict=True)])
     binding = np.array([np.hypot(*s[1]) > qp.v_max * (1 + 1e-9) for s in states]) | row_binding
     return t_qp * 1e6, t_exact * 1e6, binding, row_binding

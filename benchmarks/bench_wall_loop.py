@@ -71,6 +71,8 @@ def main(argv=None) -> int:
     print("| --- | --- | --- |")
     print(f"| control rate in wall mode | {r['control_rate_hz']:.2f} Hz over {r['steps']} steps "
           "| 60.0 Hz |")
+    if r["wall_lag_max_ms"] is None:
+        sys.exit("the rollout ended before its first step: no lag to report")
     print(f"| worst step lag (p99) | {r['wall_lag_max_ms']:.2f} ms ({r['wall_lag_p99_ms']:.2f} ms) "
           "| <= 5 ms |")
     print(f"| VLM requests valid/invalid | {r['vlm_valid']}/{r['vlm_invalid']} of "

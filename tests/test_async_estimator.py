@@ -174,7 +174,8 @@ def test_wall_mode_survives_the_http_server_dying_mid_run():
     assert m["vlm_valid"] >= 1, "the server answered before it died"
     assert m["vlm_invalid"] >= 1, "and failed after"
     assert wall >= 0.9 * m["sim_time_s"], "wall mode runs at real time"
-    assert m["wall_lag_p99_ms"] <= m["wall_lag_max_ms"] < 1e3 * m["sim_time_s"]
+    # The lag is measured (a step that keeps up ends before its deadline) and bounded.
+    assert m["wall_lag_p99_ms"] <= m["wall_lag_max_ms"] < 500.0
     # After the server died and T_stale passed, the block is stale and the hard cap rules.
     late = t["t"] > 2.0 + 0.5 + p.fusion.t_stale + 0.5
     assert late.any() and np.all(t["stale"][late] == 1.0)
@@ -211,6 +212,9 @@ def test_gc_frozen_freezes_for_the_run_and_leaves_a_callers_freeze_alone():
     with gc_frozen():
         assert gc.get_freeze_count() > 0
     assert gc.get_freeze_count() == 0
+    with pytest.raises(RuntimeError), gc_frozen():
+        raise RuntimeError("a failing rollout")
+    assert gc.get_freeze_count() == 0
     gc.freeze()
     try:
         frozen = gc.get_freeze_count()
@@ -221,12 +225,25 @@ def test_gc_frozen_freezes_for_the_run_and_leaves_a_callers_freeze_alone():
         gc.unfreeze()
 
 
-def test_modeled_rollout_has_no_wall_lag_and_restores_the_gc():
-    scenario = Scenario(name="short", start=[0.0, 0.0, 0.0], goal=[1.0, 0.0], obstacles=[],
-                        max_steps=30)
-    m = run_rollout(RolloutConfig(scenario=scenario)).metrics
-    assert m["wall_lag_max_ms"] is None and m["wall_lag_p99_ms"] is None
+class _FreezeRecorder(OracleRiskModel):
+    runs_inline = True  # called at capture, inside the simulation
+
+    def __init__(self):
+        self.freeze_counts = []
+
+    def estimate(self, query):
+        self.freeze_counts.append(gc.get_freeze_count())
+        return super().estimate(query)
+
+
+def test_rollout_freezes_the_gc_while_it_simulates_and_restores_it():
+    scenario = Scenario(name="short", start=[0.0, 0.0, 0.0], goal=[3.0, 0.0], obstacles=[],
+                        max_steps=60)
+    backend = _FreezeRecorder()
+    m = run_rollout(RolloutConfig(scenario=scenario), risk_model=backend).metrics
+    assert backend.freeze_counts and min(backend.freeze_counts) > 0
     assert gc.get_freeze_count() == 0
+    assert m["wall_lag_max_ms"] is None and m["wall_lag_p99_ms"] is None  # modeled latency
 
 
 class _ThreadRecorder(OracleRiskModel):

@@ -256,6 +256,13 @@ def test_results_writer_refuses_a_file_with_other_columns(tmp_path):
         runner.ResultsWriter(tmp_path / "results.csv")
 
 
+def test_results_writer_names_the_columns_an_older_file_lacks(tmp_path):
+    older = [c for c in runner.COLUMNS if c != "wall_lag_p99_ms"]
+    (tmp_path / "results.csv").write_text(",".join(older) + "\n")
+    with pytest.raises(ValueError, match=r"lacks \['wall_lag_p99_ms'\];"):
+        runner.ResultsWriter(tmp_path / "results.csv")
+
+
 def test_a_second_batch_on_the_same_folder_is_refused(tmp_path):
     job = runner.Job("toy", "frontal", "alphaadj", "oracle", "modeled", 0)
     with runner._exclusive(tmp_path), pytest.raises(ValueError, match="another batch"):

@@ -44,16 +44,30 @@ def test_bad_options_exit_2_with_a_message(argv, message, capsys):
 
 def test_serve_freezes_the_loaded_model_out_of_the_gc_while_serving(monkeypatch):
     seen = {}
+    build = server.build_model
+
+    def recording_build(args):
+        model = build(args)
+        seen["model"] = model
+        seen["frozen_at_load"] = gc.get_freeze_count()
+        return model
 
     def fake_serve(coroutine):
         coroutine.close()
         seen["frozen"] = gc.get_freeze_count()
+        # gc.get_objects() lists the generations a collection scans, not the frozen heap.
+        assert gc.is_tracked(seen["model"])
+        seen["model_frozen"] = all(o is not seen["model"] for o in gc.get_objects())
+    monkeypatch.setattr(server, "build_model", recording_build)
     monkeypatch.setattr(server.asyncio, "run", fake_serve)
     try:
         assert server.run(parse(["--backend", "embedded", "--port", "0"])) == 0
     finally:
+        frozen_after = gc.get_freeze_count()
         gc.unfreeze()
-    assert seen["frozen"] > 0
+    assert seen["frozen_at_load"] == 0 and seen["frozen"] > 0
+    assert seen["model_frozen"], "the model loaded before the freeze is in the frozen heap"
+    assert frozen_after == 0, "serving's end undoes the freeze"
 
 
 @pytest.mark.parametrize("argv", [["--backend", "gpt"], ["--quant", "8bit"],

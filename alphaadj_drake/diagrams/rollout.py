@@ -56,6 +56,8 @@ def gc_frozen():
     loaded, about 100 ms with torch, which in wall mode is a run of missed control steps.
     Objects made inside are still collected; on exit the frozen ones return to the oldest
     generation. Where the caller froze the heap already, its freeze is left alone.
+    The freeze is process-wide: not for rollouts run concurrently on threads of one process
+    (the runner's workers are processes).
     """
     if gc.get_freeze_count():
         yield
@@ -70,8 +72,9 @@ def gc_frozen():
 def wall_lag_monitor(inner):
     """Wraps a Simulator monitor; ``lags_s`` collects each step's lag behind real time (s).
 
-    The clock starts at the first call, so a lag is how much later than its deadline
-    (first step + t) a step ended.
+    The clock starts at the first call (Simulator.Initialize, t = 0), so a lag is how much
+    later than its deadline (that call + t) the step to t ended; a step that keeps up ends
+    early (compute time minus the period).
     """
     lags_s: list[float] = []
     origin = []
@@ -222,7 +225,7 @@ def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None
             "latency_ms": {"p50": _percentile(lat, 50), "p95": _percentile(lat, 95)},
             "wall_time_s": time.perf_counter() - wall_start,
             "realtime_factor": (metrics["sim_time_s"] / run_wall) if run_wall > 0 else None,
-            # Wall mode only: how late the latest step ended, against its real-time deadline.
+            # Wall mode only: the worst step's lateness against its real-time deadline.
             "wall_lag_max_ms": 1e3 * max(lags_s) if lags_s else None,
             "wall_lag_p99_ms": _percentile(np.array(lags_s) * 1e3, 99),
         })

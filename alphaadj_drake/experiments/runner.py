@@ -277,8 +277,13 @@ class ResultsWriter:
         with open(self.path, newline="") as f:
             header = next(csv.reader(f), [])
         if tuple(header) != COLUMNS:
+            missing = [c for c in COLUMNS if c not in header]
+            extra = [c for c in header if c not in COLUMNS]
+            differs = (f"it lacks {missing}" if missing else "") + \
+                (" and " if missing and extra else "") + (f"it has extra {extra}" if extra else "")
             raise ValueError(
-                f"{self.path} has columns {header}, this version writes {list(COLUMNS)}; "
+                f"{self.path} was written by another version: "
+                f"{differs or 'its columns are in another order'}; "
                 "use a fresh --out folder (or move the old results.csv away)")
 
     def _drop_partial_last_line(self) -> None:

@@ -614,6 +614,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:  # port in use, bad host
         print(f"error: cannot listen on {args.host}:{args.port}: {e}", file=sys.stderr)
         return 2
+    finally:
+        gc.unfreeze()
     return 0
 
 

@@ -29,6 +29,7 @@ class Static:
     """An obstacle that does not move."""
 
     def peak_speed(self) -> float:
+        """The highest speed over time (m/s)."""
         return 0.0
 
 
@@ -52,6 +53,7 @@ class Linear:
     velocity: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0])
 
     def peak_speed(self) -> float:
+        """The highest speed over time (m/s)."""
         return math.hypot(*self.velocity)
 
 
@@ -69,6 +71,8 @@ class Obstacle:
 
     @property
     def is_moving(self) -> bool:
+        """Its pose follows its motion (a SinusoidY with omega 0 sits at y0 + A sin(phase),
+        not at ``center``); whether it ever moves is ``motion.peak_speed() > 0``."""
         return not isinstance(self.motion, Static)
 
 
