@@ -390,6 +390,19 @@ def test_per_obstacle_repeats_a_scalar_and_lists_an_array():
     assert all(type(x) is float for x in osrc.per_obstacle(np.array([1, 2]), 2))
 
 
+def test_obstacle_source_says_which_input_a_triggered_obstacle_needs():
+    from pydrake.systems.analysis import Simulator
+
+    from alphaadj_drake.scenarios.schema import Obstacle, Triggered
+
+    src = osrc.ObstacleSource([Obstacle(center=[5.0, 1.0], motion=Triggered(
+        trigger_distance=1.0, velocity=[0.0, -0.4], duration=2.0))])
+    with pytest.raises(RuntimeError) as info:
+        Simulator(src).AdvanceTo(0.1)
+    assert str(info.value) == ("ObstacleSource has a !Triggered obstacle, so its robot_state "
+                               "input must be connected (to the robot's state output)")
+
+
 # --- unicycle_command: the heading error is wrapped ----------------------------------------
 
 def _unicycle(u, psi, mode="heading"):

@@ -261,7 +261,8 @@ def _check_length(request: web.Request, state: ServiceState) -> None:
     if request.content_length is not None and request.content_length > state.max_body_bytes:
         raise RequestError(413, "body_too_large",
                            f"body is {request.content_length} bytes, over the limit of "
-                           f"{state.max_body_bytes} bytes")
+                           f"{state.max_body_bytes} bytes: send a smaller (or more compressed) "
+                           "image, or start the server with a larger --max-body-mb", "body")
 
 
 def _payload_error(e: Exception) -> RequestError:
