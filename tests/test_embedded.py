@@ -197,8 +197,8 @@ def test_label_a_person_about_to_step_out_outscores_one_who_never_moves():
                                                  duration=4.0)), ("stands", Static())):
         s = Scenario(name=name, goal=[9.0, 0.0], obstacles=[_person(motion)])
         labels[name] = label_frame(pose, 0.4, s, 3.0, inf, robot, padding, 0.5)
-    # Passing a standing person 0.7 m clear: near = 1 - 0.7 / 1.0.
-    assert labels["steps_out"].risk > 0.9 and labels["stands"].risk == pytest.approx(0.3)
+    # Passing a standing person 0.7 m clear, beyond PREDICT_CLEAR_M (0.6 m): near = 0.
+    assert labels["steps_out"].risk > 0.9 and labels["stands"].risk == 0.0
     assert labels["steps_out"].m_min_ahead < 0.1 < labels["stands"].m_min_ahead
     # The present geometry is the same: a baseline on it cannot tell them apart.
     np.testing.assert_array_equal(labels["steps_out"].geo, labels["stands"].geo)

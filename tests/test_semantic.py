@@ -318,9 +318,11 @@ def test_a_crate_behind_the_robot_scores_zero():
 
 
 def test_the_label_grows_as_the_closest_approach_shrinks():
+    # Clearance to the plan y - 0.6 m: 0.8 (beyond PREDICT_CLEAR_M, 0), then 0.4, 0.2, 0.1 m.
     risks = [label([Obstacle(center=[4.5, y], radius=0.3, kind="pallet")])
-             for y in (2.0, 1.4, 1.0, 0.7)]
+             for y in (1.4, 1.0, 0.8, 0.7)]
     assert risks[0] == 0.0 and np.all(np.diff(risks) > 0.0)
+    assert risks[1:] == pytest.approx([1 - 0.4 / 0.6, 1 - 0.2 / 0.6, 1 - 0.1 / 0.6])
 
 
 def test_an_obstacle_that_already_fired_keeps_moving_in_the_future():

@@ -69,12 +69,18 @@ class RiskNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(HIDDEN + N_CONTEXT, HIDDEN), nn.ReLU(inplace=True),
                                   nn.Linear(HIDDEN, 2))
 
-    def logits(self, images_u8: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """images_u8 (N, 3, INPUT_H, INPUT_W) uint8, context (N, N_CONTEXT) -> (N, 2): a, b."""
+    def embedding(self, images_u8: torch.Tensor) -> torch.Tensor:
+        """images_u8 (N, 3, INPUT_H, INPUT_W) uint8 -> (N, HIDDEN): what the image tells the head."""
         x = images_u8.float() * (1.0 / 255.0) - 0.5
         x = self.features(x).flatten(1)
-        x = F.relu(self.embed(self.dropout(x)))
-        return self.head(torch.cat([x, context], dim=1))
+        return F.relu(self.embed(self.dropout(x)))
+
+    def head_logits(self, embedding: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([embedding, context], dim=1))
+
+    def logits(self, images_u8: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """images_u8 (N, 3, INPUT_H, INPUT_W) uint8, context (N, N_CONTEXT) -> (N, 2): a, b."""
+        return self.head_logits(self.embedding(images_u8), context)
 
     @staticmethod
     def risk_from_logits(logits: torch.Tensor) -> torch.Tensor:

@@ -44,8 +44,12 @@ import numpy as np
 
 from alphaadj_drake.models.base import RiskModel, RiskQuery, RiskResult
 
-PREDICT_HORIZON_S = 3.0  # s: how far ahead the predictive label looks
-PREDICT_CLEAR_M = 1.0    # m: predicted closest clearance at which the label starts to rise
+# 5 s at the nominal 0.5 m/s covers 2.5 m: a person standing within the typical trigger reach
+# (1-3 m) steps out inside the horizon, so the label rises before the motion starts.
+PREDICT_HORIZON_S = 5.0  # s: how far ahead the predictive label looks
+# A predicted pass wider than 0.6 m (twice the robot radius) scores 0: geometry and the soft
+# cap handle a standing obstacle beside the path; the label is for what comes closer.
+PREDICT_CLEAR_M = 0.6    # m: predicted closest clearance at which the label starts to rise
 APPROACH_M = 0.5         # m: how much closer than now an obstacle must come to count in full
 
 D_CLEAR = 2.0           # m: clearance below which proximity alone is risky

@@ -61,7 +61,7 @@ from alphaadj_drake.scenarios.schema import (
 )
 from alphaadj_drake.systems.safety_geometry import barrier_values
 
-DATA_VERSION = 2
+DATA_VERSION = 3
 DATA_TAG = 0x8155
 SCENES_PER_SHARD = 20       # one shard per worker process
 POSES_PER_SCENE = 20
@@ -70,6 +70,10 @@ PATH_SPEED = 0.4            # m/s: assumed travel speed along the paper-pair pat
 FRAME_SIZE = (96, 72)       # (width, height): the embedded model's input, no resize
 COURSE_CLEARANCE_M = 0.1    # m: "on a collision course" = predicted clearance below this
 MOTIONS = ("static", "sinusoid", "linear", "triggered")
+# The world's prior, in the training mix: of the persons / carts / forklifts that stand beside an
+# aisle, 5 in 6 step across it when a robot comes near (triggered 0.40 against stand 0.08); the
+# static kinds never move. This makes the look predictive within the label's horizon.
+ROLE_PROBABILITIES = (0.25, 0.15, 0.08, 0.40, 0.12)   # static_kind, cylinder, stand, triggered, linear
 # What the geometry-only baseline may read, per frame (the controller holds all of it).
 GEO_FEATURES = ("margin", "bearing", "robot_speed", "obstacle_speed", "closing_speed",
                 "cone_margin", "geometric_risk")
@@ -182,7 +186,7 @@ def _random_obstacle(rng: np.random.Generator, j: int, length: float, v_max: flo
     """One obstacle of a random role: static kind, cylinder (static / sinusoidal / linear), or a
     moving kind that stands forever, is !Triggered to cross the aisle, or moves Linear."""
     role = rng.choice(["static_kind", "cylinder", "stand", "triggered", "linear"],
-                      p=[0.25, 0.15, 0.2, 0.28, 0.12])
+                      p=ROLE_PROBABILITIES)
     kind = {"static_kind": lambda: str(rng.choice(STATIC_KINDS)), "cylinder": lambda: "cylinder"
             }.get(role, lambda: str(rng.choice(MOVING_KINDS)))()
     radius = float(rng.uniform(*_RADIUS[kind]))
@@ -216,9 +220,9 @@ def _random_obstacle(rng: np.random.Generator, j: int, length: float, v_max: flo
         motion = SinusoidY(amplitude=float(rng.uniform(0.4, 1.6)),
                            omega=float(rng.uniform(0.3, 0.9)),
                            phase=float(rng.uniform(0.0, 2 * math.pi)))
-    else:   # static kinds and static cylinders: in the aisle or beside it
-        y = float(rng.uniform(-0.6, 0.6)) if rng.uniform() < 0.45 else \
-            side * float(rng.uniform(0.6, 2.2))
+    else:   # static kinds and static cylinders: in the aisle, or beside it where movers stand
+        y = float(rng.uniform(-0.6, 0.6)) if rng.uniform() < 0.3 else \
+            side * float(rng.uniform(0.9, 2.2))
     color = [float(c) for c in rng.uniform(0.05, 0.95, size=3)]
     return Obstacle(name=f"o{j}_{kind}", center=[x, y], radius=radius,
                     height=float(rng.uniform(0.4, 1.0)), color=color, motion=motion, kind=kind,
@@ -385,6 +389,7 @@ def make_risk_data(frames: int, seed: int, out_dir, *, poses_per_scene: int = PO
         "obstacle, +inf without obstacles) and v (commanded forward speed, m/s)",
         "scene_rng": f"numpy default_rng([seed, scene_index, {DATA_TAG:#x}])",
         "layouts": "procedural (training.data.random_layout), never the evaluation scenes",
+        "role_probabilities": list(ROLE_PROBABILITIES),
         "risk_stats": _risk_stats(risks_arr),
     }
     (out_dir / "metadata.json").write_text(json.dumps(meta, indent=2))

@@ -31,6 +31,7 @@ from alphaadj_drake.training.data import (
     COURSE_CLEARANCE_M,
     GEO_FEATURES,
     LABEL_DEFINITION,
+    ROLE_PROBABILITIES,
     load_risk_data,
     paper_pair_frames,
     read_metadata,
@@ -38,6 +39,7 @@ from alphaadj_drake.training.data import (
 
 EVAL_BATCH = 256
 POSITIVE = 1e-4            # a label above this counts as "some hazard" for the gate
+KIND_LOSS_WEIGHT = 0.5     # the auxiliary kind loss (cross-entropy) beside the risk loss
 
 
 def _downsample(images: np.ndarray) -> np.ndarray:
@@ -138,7 +140,12 @@ def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: in
         f"(scene-held-out), loaded in {time.perf_counter() - t_start:.1f} s")
 
     net = emb.RiskNet()
-    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    # Training only (not saved): the kind of the nearest obstacle from the image embedding, so the
+    # features must tell a person from a crate; the risk head then learns what the kind implies.
+    kind_head = torch.nn.Linear(emb.HIDDEN, len(KINDS) + 1)
+    kind_target = torch.from_numpy(data["near_kind"].astype(np.int64) + 1)
+    opt = torch.optim.AdamW([*net.parameters(), *kind_head.parameters()], lr=lr,
+                            weight_decay=weight_decay)
     steps_per_epoch = max(1, len(tr) // batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch,
                                                 pct_start=0.15)
@@ -150,7 +157,9 @@ def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: in
         losses = []
         for b in range(steps_per_epoch):
             idx = order[b * batch_size:(b + 1) * batch_size]
-            loss = risk_loss(net.logits(_augment(x[idx], gen), ctx[idx]), y[idx])
+            embedding = net.embedding(_augment(x[idx], gen))
+            loss = risk_loss(net.head_logits(embedding, ctx[idx]), y[idx]) + \
+                KIND_LOSS_WEIGHT * F.cross_entropy(kind_head(embedding), kind_target[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -177,7 +186,9 @@ def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: in
                                                        "risk_stats", "poses_per_scene")},
         "data_dir": str(data_dir),
         "training": {"epochs": epochs, "seed": seed, "batch_size": batch_size, "lr": lr,
-                     "weight_decay": weight_decay, "threads": threads, "loss": "BCE of r on the soft label + BCE of the gate on label > 1e-4",
+                     "weight_decay": weight_decay, "threads": threads, "loss": "BCE of r on the soft label + BCE of the gate on label > 1e-4 + "
+                     f"{KIND_LOSS_WEIGHT} x cross-entropy of an auxiliary head (training only) "
+                     "that reads the nearest obstacle's kind (or none) from the image embedding",
                      "augmentation": "left-right mirror, brightness x U(0.85, 1.15), dropout "
                                      f"{emb.DROPOUT} on the flattened map",
                      "selection": "epoch with the highest validation Spearman rho",
@@ -208,6 +219,7 @@ def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: in
         summary["metrics"]["held-out seed"] = held_m
     if paper_pairs:
         summary["paper_pairs"] = evaluate_paper_pairs(out_file)
+    summary["kind_probe"] = kind_probe(out_file)
     summary["weights_bytes"] = os.path.getsize(out_file)
     summary["latency_ms_1_thread"] = measure_latency(out_file, size=emb.EmbeddedRiskModel.image_size)
     summary["latency_ms_1_thread_320x240"] = measure_latency(out_file)
@@ -265,6 +277,46 @@ def evaluate_paper_pairs(weights, *, renderer_factory=None, steps: int = 20) -> 
     return pairs
 
 
+# The kind probe: one standing obstacle at each place (robot at the origin heading for a goal at
+# (10, 0), v = 0.4 m/s), drawn as each kind with the same footprint, so only the look differs.
+PROBE_PLACES = ((2.5, 1.2), (3.5, 1.0), (2.0, 0.9))
+PROBE_GROUPS = ((0.35, ("cylinder", "column", "crate", "person", "cart")),
+                (0.5, ("pallet", "forklift")))
+
+
+def kind_probe(weights, *, renderer_factory=None) -> dict:
+    """{env: {"x,y r=R": {kind: r}}} and, per env, the mean r of the kinds that may move minus
+    that of the static ones at the same places (``may_move_minus_static``)."""
+    from alphaadj_drake.params import CbfParams, RobotParams
+    from alphaadj_drake.scenarios.schema import Obstacle, Scenario
+    from alphaadj_drake.systems.safety_geometry import barrier_values
+    from alphaadj_drake.training.data import FRAME_SIZE, default_renderer_factory
+
+    model = emb.EmbeddedRiskModel.load(weights, num_threads=1)
+    factory = renderer_factory or default_renderer_factory(CameraParams().resolved(FRAME_SIZE))
+    pose = np.zeros(3)
+    grown = RobotParams().radius + CbfParams().padding
+    out: dict = {}
+    for env in ENVIRONMENTS:
+        rows, gaps = {}, []
+        for radius, kinds in PROBE_GROUPS:
+            for x, y in PROBE_PLACES:
+                h = float(barrier_values(pose, np.array([[x, y]]), np.array([radius + grown]))[0])
+                row = {}
+                for kind in kinds:
+                    scene = Scenario(name="probe", goal=[10.0, 0.0], env=env, obstacles=[
+                        Obstacle(name="o", center=[x, y], radius=radius, kind=kind)])
+                    image = np.asarray(factory(scene, env).render(
+                        pose, t=0.0, trigger_times=np.array([np.inf])))[..., :3]
+                    row[kind] = float(model.predict(image, h, 0.4)[0])
+                rows[f"{x:g},{y:g} r={radius:g}"] = row
+                moving = [v for k, v in row.items() if k in MOVING_KINDS]
+                static = [v for k, v in row.items() if k not in MOVING_KINDS]
+                gaps.append(float(np.mean(moving) - np.mean(static)))
+        out[env] = {"places": rows, "may_move_minus_static": float(np.mean(gaps))}
+    return out
+
+
 def measure_latency(weights, repeats: int = 200, size: tuple = (320, 240)) -> dict:
     """Median and p95 of EmbeddedRiskModel.estimate on a ``size`` (width, height) frame, one
     thread (a figure, not a test)."""
@@ -312,6 +364,7 @@ def write_model_card(out_file: Path, summary: dict) -> None:
     d, tr = summary["data"], summary["training"]
     lat, lat_big = summary["latency_ms_1_thread"], summary.get("latency_ms_1_thread_320x240")
     w, h = emb.EmbeddedRiskModel.image_size
+    roles = ROLE_PROBABILITIES
     lines = [
         f"# Embedded RGB risk model ({emb.ARCH} v{emb.ARCH_VERSION})",
         "",
@@ -346,10 +399,11 @@ def write_model_card(out_file: Path, summary: dict) -> None:
         f"each) in {', '.join(d['envs'] or [])}; risk stats {d['risk_stats']}.",
         "- Layouts (`training.data.random_layout`, never the evaluation scenes of scenarios/ "
         "or scenarios/semantic/): an aisle from (0, 0) to (L, 0), L 8-11 m, 0-6 obstacles, each "
-        "one of: a static kind (pallet, crate, column; in the aisle or beside it) 25%; a plain "
-        "cylinder, static or sinusoidal in y, 15%; a person, cart or forklift that stands "
-        "forever 20%; one that is !Triggered (trigger distance 1.2-3.2 m) to cross the aisle "
-        "from its edge at 0.25-0.5 m/s 28%; one moving Linear at 0.1-0.45 m/s 12%.",
+        "one of (`training.data.ROLE_PROBABILITIES`): a static kind (pallet, crate, column; in "
+        f"the aisle 30%, or 0.9-2.2 m beside it, where the movers stand) {roles[0]:.0%}; a plain cylinder, static or sinusoidal in y, "
+        f"{roles[1]:.0%}; a person, cart or forklift that stands forever {roles[2]:.0%}; one that "
+        "is !Triggered (trigger distance 1.2-3.2 m) to cross the aisle from its edge at "
+        f"0.25-0.5 m/s {roles[3]:.0%}; one moving Linear at 0.1-0.45 m/s {roles[4]:.0%}.",
         "- Robot poses on the corridor: 0-97% of the way, lateral N(0, 0.5) m clipped to "
         "+-1.6 m, heading to the goal + N(0, 0.35) rad, speed 0-0.5 m/s; the robot drove "
         "there straight from the start at a mean 0.2-0.5 m/s, and every !Triggered obstacle "
@@ -400,6 +454,18 @@ def write_model_card(out_file: Path, summary: dict) -> None:
             "",
             *_course_table(summary["collision_course"]),
         ]
+    if "kind_probe" in summary:
+        lines += ["", "## Does the look matter? A kind probe",
+                  "One standing obstacle at each place (robot at the origin heading for (10, 0), "
+                  "v = 0.4 m/s, the same footprint radius R in a row), drawn as each kind "
+                  "(`training.train.kind_probe`). A model that reads the kind scores a person, "
+                  "cart or forklift above a column, crate or pallet at the same place.", ""]
+        for env, probe in summary["kind_probe"].items():
+            for place, row in probe["places"].items():
+                lines.append(f"- {env}, ({place}): " + ", ".join(f"{k} {v:.2f}"
+                                                               for k, v in row.items()))
+            lines.append(f"- {env}: mean r of the kinds that may move minus the static ones "
+                         f"at the same places: {probe['may_move_minus_static']:+.2f}")
     lines += [
         "",
         "## Reproduce",
