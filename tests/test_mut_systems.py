@@ -5,6 +5,8 @@ validation messages, and the kinematics on their own (not against the function t
 """
 
 import math
+import re
+import threading
 
 import numpy as np
 import pytest
@@ -655,3 +657,96 @@ def test_error_codes_round_trip_and_http_statuses():
     for odd in ("valid", "weird: x", None, "http_: x", "http_5x3", "HTTP_503", "xhttp_503"):
         assert error_code(odd) == other, odd
     assert error_code("  timeout  : slow") == ERROR_KINDS.index("timeout")
+    assert error_code("http_x00: odd") == other     # the status starts right after 'http_'
+    assert error_code("http_5: short") == 1005
+
+
+# ---- the asynchronous estimator on its own: the request log, frames, the pool --------------------
+def estimator_sim(backend, *, mode="modeled", log_capacity=16, record_frames=False, every=2,
+                  max_in_flight=2, mean_s=0.0):
+    """The estimator alone in a Simulator, its inputs fixed (a 2x3 white frame if it needs one)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.sensors import ImageRgba8U
+
+    from alphaadj_drake.params import LatencyParams, QueryParams
+    from alphaadj_drake.systems.async_risk_estimator import AsyncRiskEstimator
+
+    est = AsyncRiskEstimator(
+        backend, query=QueryParams(every_n_steps=every),
+        latency=LatencyParams(mode=mode, mean_s=mean_s, cv=0.0, max_in_flight=max_in_flight),
+        obstacle_radii=[0.4], robot_radius=0.3, log_capacity=log_capacity,
+        record_frames=record_frames)
+    sim = Simulator(est)
+    ctx = sim.get_mutable_context()
+    for name, value in (("robot_state", [0.0, 0.0, 0.0]), ("velocity", [0.2, 0.0]),
+                        ("planar_velocity", [0.2, 0.0]), ("h_min", [1.0]),
+                        ("obstacle_states", osrc.pack_obstacle_states([[2.0, 0.0]],
+                                                                      [[0.0, 0.0]]))):
+        est.GetInputPort(name).FixValue(ctx, np.asarray(value, float))
+    if est.needs_image:
+        image = ImageRgba8U(3, 2)
+        image.mutable_data[:] = 255
+        est.GetInputPort("image").FixValue(ctx, image)
+    sim.Initialize()
+    return est, sim, ctx
+
+
+class _Scripted:
+    """Answers in call order from a list (a float is valid, None is 'no estimate'); records
+    the thread each call ran on."""
+
+    def __init__(self, script, needs_image=False, runs_inline=True):
+        from alphaadj_drake.models.base import RiskModel, RiskResult
+
+        outer = self
+
+        class Backend(RiskModel):
+            name = "scripted-mut"
+
+            def estimate(self, query):
+                outer.threads.append(threading.current_thread())
+                item = outer.script[len(outer.threads) - 1] if len(outer.threads) <= len(
+                    outer.script) else 0.5
+                return (RiskResult.invalid("no_estimate") if item is None
+                        else RiskResult.ok(item))
+
+        Backend.needs_image, Backend.runs_inline = needs_image, runs_inline
+        self.script, self.threads, self.backend = list(script), [], Backend()
+
+
+def test_log_overflow_counts_the_requests_past_the_logs_capacity():
+    est, sim, ctx = estimator_sim(_Scripted([]).backend, log_capacity=3, every=1)
+    sim.AdvanceTo(2.5 * CONTROL_DT)            # captures at steps 0, 1, 2: the log is full
+    assert est.counters(ctx).requests == 3 and est.log_overflow(ctx) == 0
+    sim.AdvanceTo(6.5 * CONTROL_DT)            # 7 captures, 3 logged
+    assert est.counters(ctx).requests == 7 and est.log_overflow(ctx) == 4
+    assert len(est.request_log(ctx)) == 3
+
+
+def test_recorded_frames_are_the_captured_images_with_their_risk_or_none():
+    scripted = _Scripted([0.25, None, 0.75], needs_image=True)
+    est, sim, ctx = estimator_sim(scripted.backend, record_frames=True, mean_s=1.5 * CONTROL_DT)
+    sim.AdvanceTo(6.5 * CONTROL_DT)   # captures at steps 0, 2, 4, 6; answers due 1.5 steps later
+    frames = est.recorded_frames(ctx)
+    assert [t for t, _, _ in frames] == pytest.approx([0.0, 2 * CONTROL_DT, 4 * CONTROL_DT,
+                                                       6 * CONTROL_DT])
+    assert [r for _, _, r in frames] == [0.25, None, 0.75, None]   # invalid, then pending
+    for _, image, _ in frames:
+        assert image.shape == (2, 3, 3) and image.dtype == np.uint8 and np.all(image == 255)
+    est_off, sim3, ctx3 = estimator_sim(_Scripted([], needs_image=True).backend)
+    sim3.AdvanceTo(2.5 * CONTROL_DT)
+    assert est_off.recorded_frames(ctx3) == []
+
+
+def test_a_block_without_an_executor_runs_calls_on_its_own_pool_and_closes_it():
+    scripted = _Scripted([0.4, 0.6], runs_inline=False)
+    est, sim, ctx = estimator_sim(scripted.backend, mean_s=CONTROL_DT)
+    sim.AdvanceTo(3.5 * CONTROL_DT)
+    assert est.counters(ctx).valid == 2 and len(scripted.threads) == 2
+    for thread in scripted.threads:
+        assert thread is not threading.main_thread()
+        assert re.fullmatch(r"risk-backend_\d+", thread.name), thread.name
+    est.close()
+    for thread in scripted.threads:
+        thread.join(timeout=5.0)
+        assert not thread.is_alive(), "close() left the block's own pool running"
