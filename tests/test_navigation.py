@@ -142,7 +142,7 @@ def test_bad_input_names_the_field(field, value, message):
 
 @pytest.mark.parametrize("block,field,value", [
     ("robot", "v_max", -0.5), ("robot", "radius", math.nan), ("cap", "m_safe", 0.0),
-    ("cap", "alpha_near_hard", 0.5), ("risk_map", "gamma", math.inf),
+    ("cap", "alpha_near_hard", 5.0), ("risk_map", "gamma", math.inf),
     ("fusion", "t_stale", -1.0), ("latency", "drop_prob", 1.5), ("cbf", "padding", math.nan),
 ])
 def test_bad_parameter_names_the_field(block, field, value):

@@ -1,5 +1,5 @@
 """The ``alphaadj`` command line: run | serve | render | reproduce | scenarios | make-risk-data |
-train-risk | eval-risk. One module per command; nothing below this package imports it."""
+train-risk | eval-risk | calibrate. One module per command; nothing below this package imports it."""
 
 from __future__ import annotations
 
@@ -27,6 +27,8 @@ COMMANDS = {
                    "train the embedded risk model"),
     "eval-risk": ("alphaadj_drake.cli.eval_risk", "configure_parser", "run",
                   "evaluate the embedded risk model (MAE, Spearman rho)"),
+    "calibrate": ("alphaadj_drake.cli.calibrate", "configure_parser", "run",
+                  "choose the floors, M_safe and gamma on training layouts"),
 }
 
 def _top_level_help() -> str:
