@@ -103,8 +103,7 @@ def test_run_stage_runs_every_candidate_on_every_layout():
                          base=AlphaAdjParams(), jobs=1)
     assert [r.rollouts for r in rows] == [1, 1]
     for r in rows:
-        assert r.collisions + r.timeouts + r.errors <= 1
-        assert r.min_margin_m is not None
+        assert r.errors == 0 and r.min_margin_m is not None
     finished = [r for r in rows if r.mean_time_to_goal_s is not None]
     if len(finished) == 2:   # the looser cap is not slower on the same layout
         assert rows[1].mean_time_to_goal_s <= rows[0].mean_time_to_goal_s + 1e-9
@@ -112,7 +111,7 @@ def test_run_stage_runs_every_candidate_on_every_layout():
 
 
 @pytest.mark.parametrize("flag, value", [("--gammas", "0,1"), ("--soft-floors", "a"),
-                                         ("--visible", "0")])
+                                         ("--visible", "0"), ("--gammas", "inf")])
 def test_cli_rejects_bad_candidates(flag, value, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         cli_main(["calibrate", flag, value, "--out", str(tmp_path)])
@@ -127,3 +126,19 @@ def test_soft_ties_go_to_the_looser_cap():
                             rollouts=4, mean_time_to_goal_s=time)
     rows = [soft(1.0, 1.5), soft(2.0, 3.0), soft(2.0, 1.5), soft(3.0, 1.5, time=19.6)]
     assert cal.pick(rows, prefer=cal._looser) is rows[2]
+
+
+@pytest.mark.parametrize("args, flag", [(["--soft-floors", "12"], "--soft-floors"),
+                                        (["--hard-floors", "2", "--soft-floors", "1"],
+                                         "--soft-floors"),
+                                        (["--risk", "nonsense"], "--risk")])
+def test_cli_checks_candidates_and_risk_before_running(args, flag, tmp_path, capsys):
+    assert cli_main(["calibrate", *args, "--out", str(tmp_path)]) == 2
+    assert flag in capsys.readouterr().err
+
+
+def test_cli_refuses_a_file_as_out(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert cli_main(["calibrate", "--out", str(f)]) == 2
+    assert "--out" in capsys.readouterr().err

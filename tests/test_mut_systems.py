@@ -756,9 +756,10 @@ def test_a_block_without_an_executor_runs_calls_on_its_own_pool_and_closes_it():
 def test_lookahead_modes_invert_the_point_map_exactly(mode):
     from alphaadj_drake.params import UnicycleParams
 
-    l, psi, u = UnicycleParams().lookahead, 0.7, np.array([-0.3, 0.2])   # u points behind
+    ahead, psi, u = UnicycleParams().lookahead, 0.7, np.array([-0.3, 0.2])   # u points behind
     v, omega = _unicycle(u, psi, mode=mode)
     c, s = math.cos(psi), math.sin(psi)
     # The look-ahead point moves at R(psi) [v, l omega]: that is u again, backwards included.
-    np.testing.assert_allclose([c * v - s * l * omega, s * v + c * l * omega], u, atol=1e-12)
+    np.testing.assert_allclose([c * v - s * ahead * omega, s * v + c * ahead * omega], u,
+                               atol=1e-12)
     assert v < 0.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses as dc
 import json
+import math
 import time
 from pathlib import Path
 
@@ -16,9 +17,22 @@ def _floats(text: str) -> tuple:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-    if not values or any(not v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"every value must be > 0, got {text!r}")
+    if not values or any(not (v > 0 and math.isfinite(v)) for v in values):
+        raise argparse.ArgumentTypeError(f"every value must be finite and > 0, got {text!r}")
     return values
+
+
+def check_candidates(args, base) -> None:
+    """Every floor below alpha_far, a soft floor above a hard one: ValueError naming the flag."""
+    far = base.cap.alpha_far
+    for flag, values in (("--hard-floors", args.hard_floors), ("--soft-floors", args.soft_floors)):
+        bad = [v for v in values if not v < far]
+        if bad:
+            raise ValueError(f"{flag}: every floor must be below cap.alpha_far ({far:g}), got "
+                             f"{', '.join(f'{v:g}' for v in bad)}")
+    if not max(args.soft_floors) > min(args.hard_floors):
+        raise ValueError(f"--soft-floors: none is above the smallest of --hard-floors "
+                         f"({min(args.hard_floors):g}); the soft floor must exceed the hard one")
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -58,9 +72,15 @@ def run(args) -> int:
     )
     from alphaadj_drake.models.registry import make_risk_model
 
-    make_risk_model(args.risk).close()   # a bad spec or weights fail here, not in every worker
     base = load_params(args.params)
+    check_candidates(args, base)
+    try:
+        make_risk_model(args.risk).close()   # a bad spec or weights fail here, not per worker
+    except (ValueError, FileNotFoundError, OSError) as e:
+        raise ValueError(f"--risk {args.risk!r}: {e}") from None
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} is a file; give a folder")
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     cal = calibrate(n_visible=args.visible, n_hidden=args.hidden, seed=args.seed,

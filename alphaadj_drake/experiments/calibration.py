@@ -12,9 +12,9 @@ its look says so).
 Three stages, each a grid with a stated rule, each on its own layouts:
 
 1. **Hard floor** ``cap.alpha_near_hard``. A stale robot runs on the hard cap alone, blind, against
-   every hazard, hidden ones included. It is exactly ``cap_only`` with the soft floor set to
-   the candidate, so each candidate runs that on all the layouts. Rule: the fewest
-   collisions, then the largest floor.
+   every hazard, hidden ones included: ``cap_only`` with the soft floor set to the candidate
+   (the base params' M_safe; exact where stage 2 keeps it), run on all the layouts. Rule: the
+   fewest collisions, then the largest floor.
 2. **Soft cap** ``cap.alpha_near_soft`` and ``cap.m_safe``. The soft cap is the net under vision
    for what geometry sees, so each candidate (floor above the hard one) runs ``cap_only`` on
    the visible layouts. Rule: the fewest collisions, then the fewest timeouts, then the least
@@ -173,7 +173,11 @@ def run_stage(candidates: Sequence[Candidate], layouts: Sequence[Scenario], *, m
 
     if jobs <= 1:
         for task in tasks:
-            record(task[0], task[1], _rollout(task))
+            try:
+                result = _rollout(task)
+            except Exception:  # as in the pool: a failed rollout counts as an error
+                result = None
+            record(task[0], task[1], result)
     else:
         for task, result, error in map_unordered(_rollout, tasks, jobs=jobs, threads=1):
             record(task[0], task[1], None if error is not None else result)

@@ -25,7 +25,13 @@ from scipy.stats import spearmanr
 from alphaadj_drake.models import embedded as emb
 from alphaadj_drake.models.oracle import PREDICT_HORIZON_S
 from alphaadj_drake.params import CameraParams
-from alphaadj_drake.scenarios.schema import BUILTIN_SCENARIOS, ENVIRONMENTS, KINDS, MOVING_KINDS
+from alphaadj_drake.scenarios.schema import (
+    BUILTIN_SCENARIOS,
+    ENVIRONMENTS,
+    KINDS,
+    MOVING_KINDS,
+    STATIC_KINDS,
+)
 from alphaadj_drake.training.baseline import auroc, course_comparison
 from alphaadj_drake.training.data import (
     COURSE_CLEARANCE_M,
@@ -286,7 +292,8 @@ PROBE_GROUPS = ((0.35, ("cylinder", "column", "crate", "person", "cart")),
 
 def kind_probe(weights, *, renderer_factory=None) -> dict:
     """{env: {"x,y r=R": {kind: r}}} and, per env, the mean r of the kinds that may move minus
-    that of the static ones at the same places (``may_move_minus_static``)."""
+    that of the static kinds (pallet, crate, column) at the same places
+    (``may_move_minus_static``)."""
     from alphaadj_drake.params import CbfParams, RobotParams
     from alphaadj_drake.scenarios.schema import Obstacle, Scenario
     from alphaadj_drake.systems.safety_geometry import barrier_values
@@ -311,7 +318,8 @@ def kind_probe(weights, *, renderer_factory=None) -> dict:
                     row[kind] = float(model.predict(image, h, 0.4)[0])
                 rows[f"{x:g},{y:g} r={radius:g}"] = row
                 moving = [v for k, v in row.items() if k in MOVING_KINDS]
-                static = [v for k, v in row.items() if k not in MOVING_KINDS]
+                # The plain cylinder is neither: in training it stands or moves (sinusoid).
+                static = [v for k, v in row.items() if k in STATIC_KINDS]
                 gaps.append(float(np.mean(moving) - np.mean(static)))
         out[env] = {"places": rows, "may_move_minus_static": float(np.mean(gaps))}
     return out
@@ -464,7 +472,8 @@ def write_model_card(out_file: Path, summary: dict) -> None:
             for place, row in probe["places"].items():
                 lines.append(f"- {env}, ({place}): " + ", ".join(f"{k} {v:.2f}"
                                                                for k, v in row.items()))
-            lines.append(f"- {env}: mean r of the kinds that may move minus the static ones "
+            lines.append(f"- {env}: mean r of the kinds that may move minus the static kinds "
+                         "(pallet, crate, column) "
                          f"at the same places: {probe['may_move_minus_static']:+.2f}")
     lines += [
         "",
