@@ -763,3 +763,70 @@ def test_lookahead_modes_invert_the_point_map_exactly(mode):
     np.testing.assert_allclose([c * v - s * ahead * omega, s * v + c * ahead * omega], u,
                                atol=1e-12)
     assert v < 0.0
+
+
+# --- scene_pose_source and egocentric_camera: the bounds and the cameras they build ----------
+
+def test_scene_pose_source_checks_both_ends_of_the_obstacle_index():
+    from pydrake.geometry import GeometryFrame, SceneGraph
+
+    from alphaadj_drake.systems.scene_pose_source import ScenePoseSource
+
+    sg = SceneGraph()
+    sid = sg.RegisterSource("test")
+    fid = sg.RegisterFrame(sid, GeometryFrame("f"))
+    assert ScenePoseSource(sid, fid, 2, [(1, fid)]).source_id == sid
+    for bad in (2, -1):
+        with pytest.raises(ValueError) as e:
+            ScenePoseSource(sid, fid, 2, [(bad, fid)])
+        assert str(e.value) == f"moving obstacle index {bad} is outside [0, 2)"
+
+
+def test_render_cameras_use_the_named_renderer_and_the_stated_depth_range():
+    from alphaadj_drake.params import CameraParams
+    from alphaadj_drake.systems.egocentric_camera import (
+        CLIP_FAR_M,
+        CLIP_NEAR_M,
+        make_render_cameras,
+    )
+
+    params = CameraParams(width=64, height=48)
+    color, depth = make_render_cameras(params, "some_renderer")
+    assert color.core().renderer_name() == "some_renderer"
+    assert depth.core().renderer_name() == "some_renderer"
+    assert (color.core().intrinsics().width(), color.core().intrinsics().height()) == (64, 48)
+    assert depth.depth_range().min_depth() == pytest.approx(CLIP_NEAR_M + 0.01)
+    assert depth.depth_range().max_depth() == pytest.approx(CLIP_FAR_M - 1.0)
+
+
+def test_the_toy_sky_is_the_clear_color_and_the_floor_is_lit():
+    from alphaadj_drake.diagrams.scene import FrameRenderer
+    from alphaadj_drake.diagrams.scene_assets import TOY_LIGHTING
+    from alphaadj_drake.params import CameraParams
+    from alphaadj_drake.scenarios.schema import Scenario
+
+    image = np.asarray(FrameRenderer(Scenario(name="empty"), "toy",
+                                     CameraParams(width=64, height=48)).render([0.0, 0.0, 0.0]))
+    sky = image[0, 32, :3].astype(float)
+    np.testing.assert_allclose(sky, 255 * np.array(TOY_LIGHTING.clear_color), atol=3)
+    assert image[-4:, :, :3].mean() > 60     # the world light reaches the floor
+
+
+def test_the_camera_system_is_named_and_renders_colour():
+    from pydrake.systems.framework import DiagramBuilder
+
+    from alphaadj_drake.diagrams.scene import add_scene
+    from alphaadj_drake.params import CameraParams
+    from alphaadj_drake.scenarios.schema import Scenario
+
+    builder = DiagramBuilder()
+    handles = add_scene(builder, Scenario(name="empty"), "toy", robot_radius=0.3,
+                        camera=CameraParams(width=64, height=48))
+    sensor = handles.camera
+    assert sensor.get_name() == "egocentric_camera"
+    color = sensor.default_color_render_camera().core()
+    depth = sensor.default_depth_render_camera()
+    assert (color.intrinsics().width(), color.intrinsics().height()) == (64, 48)
+    assert color.renderer_name() == depth.core().renderer_name()
+    # The depth camera is the depth one (not the colour camera passed twice).
+    assert depth.depth_range().max_depth() < 60.0
