@@ -830,3 +830,25 @@ def test_the_camera_system_is_named_and_renders_colour():
     assert color.renderer_name() == depth.core().renderer_name()
     # The depth camera is the depth one (not the colour camera passed twice).
     assert depth.depth_range().max_depth() < 60.0
+
+
+def test_navigation_monitor_keeps_only_the_last_run_of_a_reused_log():
+    from alphaadj_drake.systems.navigation_monitor import NavigationMonitor
+
+    mon = NavigationMonitor((3.0, 4.0), 0.25, 100, num_obstacles=1)
+    cols = mon.columns
+    i = {c: k - 1 for k, c in enumerate(cols)}
+    # Four runs in one log (0..2, 0..3, 0..1, 0..1 steps); the last one's x is 9, 10.
+    steps = [0, 1, 2, 0, 1, 2, 3, 0, 1, 0, 1]
+    times = np.array(steps, float) * CONTROL_DT
+    data = np.zeros((len(cols) - 1, len(steps)))
+    data[i["clearance_m"]] = 1.0
+    data[i["x"]] = [1, 2, 3, 4, 5, 6, 7, 7, 8, 9, 10]
+    rows, outcome, end = mon.trajectory(_Log(times, data))
+    assert (outcome, end) == ("timeout", 1)
+    np.testing.assert_array_equal(rows["t"], [0.0, CONTROL_DT])
+    np.testing.assert_array_equal(rows["x"], [9.0, 10.0])
+    # A repeated time that is not a restart (a continued Simulator) is dropped, not cut at.
+    rows, _, _ = mon.trajectory(_Log(np.array([0, 1, 1, 2], float) * CONTROL_DT,
+                                     data[:, :4]))
+    np.testing.assert_array_equal(rows["x"], [1.0, 2.0, 4.0])
