@@ -139,3 +139,17 @@ def serve_app(app):
         yield server.url
     finally:
         server.stop()
+
+
+def multipart_body(fields, boundary: str = "fuzzboundary7e3") -> tuple[bytes, dict]:
+    """(body, headers) of a multipart/form-data request; fields are (name, filename or None,
+    bytes, content type or None)."""
+    out = io.BytesIO()
+    for name, filename, data, ctype in fields:
+        disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+        out.write(f"--{boundary}\r\nContent-Disposition: {disp}\r\n".encode())
+        if ctype:
+            out.write(f"Content-Type: {ctype}\r\n".encode())
+        out.write(b"\r\n" + data + b"\r\n")
+    out.write(f"--{boundary}--\r\n".encode())
+    return out.getvalue(), {"Content-Type": f"multipart/form-data; boundary={boundary}"}

@@ -14,7 +14,7 @@ import zlib
 import numpy as np
 import pytest
 from aiohttp import web
-from fixtures_vlm import EchoModel, serve, serve_app
+from fixtures_vlm import EchoModel, multipart_body, serve, serve_app
 from PIL import Image
 
 from alphaadj_drake.models import protocol as P
@@ -343,16 +343,9 @@ def raw_png(url, body=GOOD, context=OK_CONTEXT, query="", **headers):
 
 
 def form(*parts) -> bytes:
-    """multipart/form-data: parts are (name, filename or None, bytes, content type or None)."""
-    out = io.BytesIO()
-    for name, filename, data, ctype in parts:
-        disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
-        out.write(f"--BND\r\nContent-Disposition: {disp}\r\n".encode())
-        if ctype:
-            out.write(f"Content-Type: {ctype}\r\n".encode())
-        out.write(b"\r\n" + data + b"\r\n")
-    out.write(b"--BND--\r\n")
-    return out.getvalue()
+    """multipart/form-data with boundary BND: parts are (name, filename or None, bytes,
+    content type or None)."""
+    return multipart_body(parts, boundary="BND")[0]
 
 
 IMAGE_PART = ("image", "f.png", GOOD, "image/png")

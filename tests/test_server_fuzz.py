@@ -25,6 +25,7 @@ import zlib
 
 import numpy as np
 import pytest
+from fixtures_vlm import multipart_body
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -171,19 +172,6 @@ def test_huge_and_odd_dimensions(server):
 
     dims = st.one_of(st.integers(0, 64), st.integers(1000, 5000), st.integers(2**16, 2**31 - 1))
     run_batch("dims", server, st.tuples(dims, dims, st.binary(max_size=64)), claim)
-
-
-def multipart_body(fields):
-    boundary = "fuzzboundary7e3"
-    out = io.BytesIO()
-    for name, filename, data, ctype in fields:
-        disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
-        out.write(f"--{boundary}\r\nContent-Disposition: {disp}\r\n".encode())
-        if ctype:
-            out.write(f"Content-Type: {ctype}\r\n".encode())
-        out.write(b"\r\n" + data + b"\r\n")
-    out.write(f"--{boundary}--\r\n".encode())
-    return out.getvalue(), {"Content-Type": f"multipart/form-data; boundary={boundary}"}
 
 
 def test_multipart_with_missing_and_wrong_fields(server):
