@@ -298,3 +298,27 @@ def test_bad_options_fail_with_a_message_naming_the_option(argv, field, tmp_path
     assert rc == 2
     assert field in capsys.readouterr().err
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_fixed_alphas_run_once_and_share_their_row_across_risks(tmp_path):
+    """A fixed alpha never reads the risk: reproduce runs it under one risk only, and the report
+    rows of the other risk are that run's, which equals a run of its own."""
+    argv = ["--risk", "oracle,oracle_geometric", "--envs", "toy", "--scenarios", "frontal",
+            "--methods", "alphaadj", "fixed_min", "--runs", "1", "--sweep-alphas", "none",
+            "--jobs", "1", "--no-progress", "--out", str(tmp_path)]
+    assert reproduce_cli.main(argv) == 0
+    plan = reproduce_cli.build_plan(_parse(argv))
+    ran = {runner.row_key(r) for r in runner.read_results(tmp_path / "results.csv")}
+    assert ran == {t.job.key() for t in reproduce_cli.plan_tasks(plan)}
+    assert sorted(k[3] for k in ran if k[2] == "fixed_min") == ["oracle"]
+    assert sorted(k[3] for k in ran if k[2] == "alphaadj") == ["oracle", "oracle_geometric"]
+    rows, _ = reproduce_cli.plan_rows(plan)
+    fixed = {r["risk"]: r for r in rows if r["method"] == "fixed_min"}
+    assert sorted(fixed) == ["oracle", "oracle_geometric"]
+    own = runner.run_task(runner.Task(runner.Job("toy", "frontal", "fixed_min", "oracle_geometric",
+                                                 "modeled", 0)), plan.params, None)
+    skip = {"risk", "risk_backend", "params_sha", "error"}
+    for c in runner.DETERMINISTIC_COLUMNS:
+        if c not in skip:
+            assert runner._parse(c, runner._format(own[c])) == fixed["oracle_geometric"][c], c
+    assert "shared by the other risks" in (tmp_path / "report.md").read_text()

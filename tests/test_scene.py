@@ -285,3 +285,16 @@ def test_culling_hidden_faces_keeps_the_warehouse_image(renderers, pitch):
         a, b = culled.render(pose).astype(int), full.render(pose).astype(int)
         differ = np.abs(a - b).max(axis=2) > 24
         assert differ.mean() < 0.01, (pose, differ.mean())
+
+
+def test_environment_meshes_are_built_once_and_the_frame_is_unchanged(renderers):
+    """The environment's meshes are cached per process: a second scene reuses them and renders
+    the same frame as the first."""
+    from alphaadj_drake.diagrams import scene
+
+    pose = [1.0, 0.2, 0.1]
+    first = renderers[("warehouse", "target")].render(pose)
+    hits = scene._environment_visuals.cache_info().hits
+    again = FrameRenderer(target_scenario(), "warehouse")
+    assert scene._environment_visuals.cache_info().hits == hits + 1
+    assert np.array_equal(again.render(pose), first)

@@ -332,7 +332,34 @@ def plan_tasks(plan: Plan) -> list[runner.Task]:
             [report.SWEEP_ENV], [report.SWEEP_SCENARIO], sweep, plan.risks, plan.latencies,
             range(plan.seed, plan.seed + plan.sweep_runs))]
     tasks.append(runner.Task(frames_job(plan), save_trajectory=True, record_frames=True))
-    return runner.merge_tasks(tasks)
+    return [t for t in runner.merge_tasks(tasks) if shared_job(plan, t.job) is None]
+
+
+def shared_job(plan: Plan, job: runner.Job) -> Optional[runner.Job]:
+    """The job whose run stands for ``job``, or None when ``job`` runs itself. A method that
+    never reads the risk (the fixed alphas) gives the same trajectory under every risk backend,
+    so it runs once, under the figures' risk, and its row is shared by the others."""
+    from alphaadj_drake.cli.common import method_queries_risk
+    risk = figure_plan(plan).risk
+    # A stand-in simulator (--rollout) may read the risk whatever the method.
+    if job.risk == risk or plan.rollout != runner.DEFAULT_ROLLOUT \
+            or method_queries_risk(job.method, plan.params):
+        return None
+    return dc.replace(job, risk=risk)
+
+
+def planned_jobs(plan: Plan) -> list[runner.Job]:
+    """Every job the report reads: the ones that run, and the ones whose row is shared."""
+    ran = plan_tasks(plan)
+    shared = [j for r in plan.risks if r != figure_plan(plan).risk for j in runner.make_jobs(
+        plan.envs, plan.scenarios, plan.methods, [r], plan.latencies, plan.seeds)
+        if shared_job(plan, j) is not None]
+    if plan.has_sweep:
+        shared += [j for j in runner.make_jobs(
+            [report.SWEEP_ENV], [report.SWEEP_SCENARIO],
+            [f"fixed:{a:g}" for a in plan.sweep_alphas], plan.risks, plan.latencies,
+            range(plan.seed, plan.seed + plan.sweep_runs)) if shared_job(plan, j) is not None]
+    return [t.job for t in ran] + list(dict.fromkeys(shared))
 
 
 def figure_plan(plan: Plan) -> figures.FigurePlan:
@@ -345,14 +372,23 @@ def figure_plan(plan: Plan) -> figures.FigurePlan:
                               frames_job=frames_job(plan))
 
 
-def plan_rows(plan: Plan, tasks) -> tuple[list[dict], int]:
-    """The rows of this plan's jobs (the latest per job, current params only), and how many
-    rows of results.csv were made with other parameters."""
+def plan_rows(plan: Plan) -> tuple[list[dict], int]:
+    """The rows of this plan's jobs (the latest per job, current params only; a shared job's row
+    is its stand-in's, under its own risk), and how many rows of results.csv were made with
+    other parameters."""
     all_rows = runner.read_results(plan.out / runner.RESULTS_FILE)
     sha = runner.params_sha(plan.params)
     rows = runner.latest_rows(all_rows, sha)
     stale = sum(1 for r in all_rows if r.get("params_sha") != sha)
-    return [rows[t.job.key()] for t in tasks if t.job.key() in rows], stale
+    out = []
+    for job in planned_jobs(plan):
+        source = shared_job(plan, job)
+        if source is not None and source.key() in rows:
+            # A fixed alpha's row says which backend it ran under, as a row of its own would.
+            out.append({**rows[source.key()], "risk": job.risk, "risk_backend": job.risk})
+        elif job.key() in rows:   # its own run (e.g. an older results.csv)
+            out.append(rows[job.key()])
+    return out, stale
 
 
 def run(args: argparse.Namespace) -> int:
@@ -384,11 +420,13 @@ def run(args: argparse.Namespace) -> int:
             print("interrupted: finished rows are in results.csv; rerun the same command to "
                   "resume", file=sys.stderr)
             return 130
-    rows, other_params = plan_rows(plan, tasks)
+    rows, other_params = plan_rows(plan)
     if other_params:
         print(f"note: {other_params} rows of {plan.out / runner.RESULTS_FILE} were made with "
               "other parameters and are ignored (their jobs rerun unless --report-only)",
               file=sys.stderr)
+    n_planned = len(planned_jobs(plan))
+    n_shared = n_planned - len(tasks)
     settings = {
         "runs per setup": f"{plan.runs} (seeds {plan.seed}..{plan.seed + plan.runs - 1})",
         "environments": ", ".join(plan.envs), "scenarios": ", ".join(plan.scenarios),
@@ -397,8 +435,12 @@ def run(args: argparse.Namespace) -> int:
            if plan.attribution_risks else {}),
         "sweep": (f"fixed α {', '.join(f'{a:g}' for a in plan.sweep_alphas)}, "
                   f"{plan.sweep_runs} runs each" if plan.has_sweep else "not run"),
+        **({"fixed alphas": f"one run per seed, under risk {figure_plan(plan).risk}, shared "
+                            "by the other risks (they never read the risk; results.csv holds "
+                            "the run once)"}
+           if n_shared else {}),
         "params": f"params.yaml (sha {runner.params_sha(plan.params)})",
-        "rollouts in this report": f"{len(rows)} of {len(tasks)} planned",
+        "rows in this report": f"{len(rows)} of {n_planned} planned ({n_shared} shared)",
     }
     if other_params:
         settings["ignored"] = f"{other_params} rows made with other parameters"

@@ -23,6 +23,7 @@ cylinder (the attribution variant that hides the kind).
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import math
 
 import numpy as np
@@ -126,36 +127,55 @@ def _register(scene_graph, source_id, frame_id, instance) -> GeometryId:
         return scene_graph.RegisterAnchoredGeometry(source_id, instance)
     return scene_graph.RegisterGeometry(source_id, frame_id, instance)
 
-def _register_environment(scene_graph, source_id, parts: list[Part], eye=None, *,
-                          camera: bool = True) -> list[GeometryId]:
-    """Register ``parts``; returns the ids of the floor-level ones.
+@dc.dataclass(frozen=True)
+class _EnvironmentVisuals:
+    parts: tuple            # every Part, for proximity
+    color_meshes: tuple     # (rgba, OBJ text) per colour, for illustration
+    camera_mesh: object     # the drawn parts as one Mesh for perception, or None
+
+
+@functools.lru_cache(maxsize=8)
+def _environment_visuals(env: str, draw_all: bool, eye: tuple | None,
+                         camera: bool) -> _EnvironmentVisuals:
+    """The environment's parts and meshes, built once per process for each key: they depend
+    only on the environment, the camera's box and whether every part is drawn."""
+    parts = environment_parts(env)
+    if draw_all:
+        parts = [dc.replace(part, drawn=True) for part in parts]
+    faces_of = {id(part): part_polygons(part) for part in parts}
+    by_color: dict[tuple, list[Part]] = {}
+    for part in parts:
+        by_color.setdefault(part.rgba, []).append(part)
+    color_meshes = tuple((rgba, obj_text([f for part in group for f in faces_of[id(part)]]))
+                         for rgba, group in by_color.items())
+    drawn = [part for part in parts if part.drawn]
+    eye_box = None if eye is None else (np.array(eye[0]), np.array(eye[1]))
+    mesh = camera_mesh(drawn, faces_of, eye_box) if drawn and camera else None
+    return _EnvironmentVisuals(tuple(parts), color_meshes, mesh)
+
+
+def _register_environment(scene_graph, source_id, visuals: _EnvironmentVisuals) -> list[GeometryId]:
+    """Register the environment; returns the ids of the floor-level parts.
 
     Each part gets its own primitive for proximity. For drawing, the parts of one colour form
     one mesh (illustration), and the camera gets them all as one mesh (perception), culled to
-    what an eye in the box ``eye`` = (lo, hi) can see when given: 1 draw call instead of ~35.
+    what an eye in the camera's box can see when given: 1 draw call instead of ~35.
     """
     floor_ids = []
-    for part in parts:
+    for part in visuals.parts:
         instance = _instance(part.name, part.shape, part.X_WG, part.rgba, ENVIRONMENT_LABEL,
                              visual=False)
         gid = _register(scene_graph, source_id, None, instance)
         if part.on_floor:
             floor_ids.append(gid)
-    faces_of = {id(part): part_polygons(part) for part in parts}
-    by_color: dict[tuple, list[Part]] = {}
-    for part in parts:
-        by_color.setdefault(part.rgba, []).append(part)
-    for k, (rgba, group) in enumerate(by_color.items()):
+    for k, (rgba, obj) in enumerate(visuals.color_meshes):
         name = f"environment_visual{k}"
-        obj = obj_text([f for part in group for f in faces_of[id(part)]])
         instance = GeometryInstance(RigidTransform(), Mesh(InMemoryMesh(
             mesh_file=MemoryFile(obj, ".obj", name))), name)
         instance.set_illustration_properties(_visual_properties(rgba, ENVIRONMENT_LABEL)[0])
         _register(scene_graph, source_id, None, instance)
-    drawn = [part for part in parts if part.drawn]
-    if drawn and camera:
-        instance = GeometryInstance(RigidTransform(), camera_mesh(drawn, faces_of, eye),
-                                    "environment_camera")
+    if visuals.camera_mesh is not None:
+        instance = GeometryInstance(RigidTransform(), visuals.camera_mesh, "environment_camera")
         perception = PerceptionProperties()
         perception.AddProperty("label", "id", RenderLabel(ENVIRONMENT_LABEL))
         instance.set_perception_properties(perception)
@@ -227,10 +247,8 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
     each obstacle as its kind; "uniform" draws every one as the same plain cylinder (the
     proximity geometry, ``obstacle_geometry_ids``, is the footprint cylinder either way).
     """
-    parts = environment_parts(env)
-    if camera is not None and camera.pitch_down_deg < 0.0:
-        # Looking up, the camera's headlight lights the ceiling: draw every part.
-        parts = [dc.replace(part, drawn=True) for part in parts]
+    # Looking up, the camera's headlight lights the ceiling: draw every part.
+    draw_all = camera is not None and camera.pitch_down_deg < 0.0
     if not (math.isfinite(robot_radius) and robot_radius > 0.0):
         raise ValueError(f"robot_radius must be a finite number > 0, got {robot_radius!r}")
     if scene_graph is None:
@@ -257,8 +275,9 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
                                                appearance))
 
     eye = _eye_box(env, camera) if cull_hidden_faces else None
-    floor_ids = _register_environment(scene_graph, source_id, parts, eye,
-                                      camera=camera is not None)
+    eye_key = None if eye is None else tuple(tuple(float(v) for v in corner) for corner in eye)
+    floor_ids = _register_environment(scene_graph, source_id, _environment_visuals(
+        env, draw_all, eye_key, camera is not None))
     # Bodies resting on the floor touch it: keep floor and paint out of collision queries.
     movers = robot_ids + [obstacle_ids[j] for j, _ in moving_frames]
     scene_graph.collision_filter_manager().Apply(

@@ -14,10 +14,39 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Optional
 
 WORKER_DIED = "worker process died (twice)"
-# A rollout with a camera leaves about 35 MB behind in its process (the scene and the VTK
-# renderer of each diagram; main had it too): the pool is replaced after this many items per
-# worker. (ProcessPoolExecutor's max_tasks_per_child hung here on Python 3.11.)
-TASKS_PER_WORKER = 20
+# A rollout leaves up to about 35 MB behind in its process (a warehouse scene's diagram is
+# never freed; the toy one leaks 3 MB), so a pool is replaced after tasks_per_worker() items
+# per worker. Each new pool costs its workers' start (imports, model load: about 3 s), so the
+# count follows the memory there is. (ProcessPoolExecutor's max_tasks_per_child hung here on
+# Python 3.11.)
+LEAK_PER_TASK_MB = 40
+WORKER_MEMORY_CAP_MB = 4096          # what one worker may grow to before it is replaced
+MIN_TASKS_PER_WORKER = 20
+
+
+def available_memory_mb() -> Optional[float]:
+    """MemAvailable from /proc/meminfo (Linux), else free physical pages; None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def tasks_per_worker(jobs: int, available_mb: Optional[float] = None) -> int:
+    """Items a worker runs before its pool is replaced: half the available memory shared by
+    ``jobs`` workers, at most WORKER_MEMORY_CAP_MB each, over LEAK_PER_TASK_MB a task."""
+    available_mb = available_memory_mb() if available_mb is None else available_mb
+    if available_mb is None or not available_mb > 0:
+        return MIN_TASKS_PER_WORKER
+    budget = min(WORKER_MEMORY_CAP_MB, 0.5 * available_mb / max(1, jobs))
+    return int(max(MIN_TASKS_PER_WORKER, budget // LEAK_PER_TASK_MB))
 
 
 def init_worker(threads: int, then: Optional[Callable] = None, then_args: tuple = ()) -> None:
@@ -57,7 +86,7 @@ def map_unordered(fn: Callable, items: Iterable, *, jobs: int,
     # Chunks on fresh pools (bounded memory), the broken items once more on a shared pool, then
     # each still broken alone, so an item that only shared a pool with the one that kills its
     # worker is not blamed for it.
-    chunk = max(1, jobs * TASKS_PER_WORKER)
+    chunk = max(1, jobs * tasks_per_worker(jobs))
     broken = []
     for start in range(0, len(pending), chunk):
         part = pending[start:start + chunk]
