@@ -15,7 +15,8 @@ SceneGraph signed-distance cross-check on sampled states, and an analysis of eve
 collision. --starts all adds starts facing away from the goal and starts 0.05-0.2 m from an
 obstacle (in turn, once per round of families). --compare-fixed also runs fixed_min and
 fixed_max on the same layouts (no camera, no model) and counts the layouts where AlphaAdj
-collides and both reach the goal.
+collides and both reach the goal. --params FILE applies YAML overrides of AlphaAdjParams to
+every method, e.g. `unicycle: {mode: heading_safe}`.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import time
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from alphaadj_drake.cli.common import load_params  # noqa: E402
 from alphaadj_drake.experiments.monte_carlo import (  # noqa: E402
     COMPARE_FIXED,
     format_summary,
@@ -39,6 +41,7 @@ from alphaadj_drake.experiments.monte_carlo import (  # noqa: E402
     run_monte_carlo,
     summarize,
 )
+from alphaadj_drake.experiments.runner import params_sha  # noqa: E402
 from alphaadj_drake.scenarios.schema import ENVIRONMENTS  # noqa: E402
 
 
@@ -62,6 +65,9 @@ def main(argv=None) -> int:
                         help="also run fixed_min and fixed_max on the same layouts")
     parser.add_argument("--json", default=None, metavar="FILE",
                         help="also write the summary and per-layout rows as JSON")
+    parser.add_argument("--params", default=None, metavar="FILE",
+                        help="YAML overrides of AlphaAdjParams, as for alphaadj run (e.g. "
+                             "unicycle: {mode: executable}); default: the defaults")
     args = parser.parse_args(argv)
     if args.layouts < 1 or args.jobs < 1:
         parser.error("--layouts and --jobs must be >= 1")
@@ -70,6 +76,10 @@ def main(argv=None) -> int:
         starts = parse_starts(args.starts)
     except ValueError as e:
         parser.error(f"--families/--starts: {e}")
+    try:
+        params = load_params(args.params)
+    except ValueError as e:
+        parser.error(str(e))
     compare = COMPARE_FIXED if args.compare_fixed else ()
     total = args.layouts * (1 + len(compare))
 
@@ -77,8 +87,9 @@ def main(argv=None) -> int:
     print(f"risk {risk}{' (' + note + ')' if note else ''}; env {args.env}; method "
           f"{args.method}; latency modeled; {args.layouts} layouts from seed {args.first_seed}; "
           f"families {','.join(families)}; starts {','.join(starts)}; compared: "
-          f"{', '.join(compare) or 'none'}; "
-          f"{args.jobs} processes", flush=True)
+          f"{', '.join(compare) or 'none'}; unicycle {params.unicycle.mode}; params "
+          f"{args.params or 'defaults'} (sha {params_sha(params)}); {args.jobs} processes",
+          flush=True)
     started, done = time.perf_counter(), [0]
 
     def progress(_):
@@ -91,7 +102,8 @@ def main(argv=None) -> int:
     results = run_monte_carlo(range(args.first_seed, args.first_seed + args.layouts), risk=risk,
                               env=args.env, jobs=args.jobs, method=args.method,
                               xcheck_states=args.xcheck_states, progress=progress,
-                              families=families, compare=compare, starts=starts)
+                              families=families, compare=compare, starts=starts,
+                              params=params)
     by_method = {m: [r for r in results if r.method == m] for m in (args.method, *compare)}
     summary = summarize(by_method.pop(args.method), by_method or None)
     print(format_summary(summary))
@@ -101,7 +113,9 @@ def main(argv=None) -> int:
             print(f"layout {r.seed} failed: {r.error}", file=sys.stderr)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"risk": risk, "note": note, "env": args.env, "summary": summary,
+            json.dump({"risk": risk, "note": note, "env": args.env,
+                       "params": dc.asdict(params), "params_sha": params_sha(params),
+                       "summary": summary,
                        "layouts": [dc.asdict(r) for r in results]}, f, indent=1, default=str)
     return 0
 

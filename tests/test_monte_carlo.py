@@ -321,3 +321,24 @@ def test_a_batch_over_the_families_records_family_budget_and_attribution(family_
         assert (r.goal_distance_m <= 0.3) == (r.outcome == "goal")
         assert (r.attribution["collision_label"] is not None) == (r.outcome == "collision")
     assert all(r.xcheck.pairs > 0 for r in alphaadj) and all(r.xcheck.pairs == 0 for r in fixed)
+
+
+@pytest.mark.parametrize("seed, family", [(370, "scatter"), (478, "dense"), (553, "dense"),
+                                          (643, "dense")])
+def test_a_close_start_is_found_where_movers_sweep_the_start_area(seed, family):
+    # These four of the 1000-layout run found no spot in 100 draws (an error row each): most
+    # spots near their start lie on a mover's path. The extra obstacle is still valid.
+    close = random_layout(seed, family=family, start="close")
+    extra = close.obstacles[-1]
+    assert not extra.is_moving
+    assert 0.05 <= np.hypot(*extra.center) - extra.radius - 0.30 <= 0.2 + 1e-12
+    assert not crosses_static(extra, close.obstacles[:-1], SPEC)
+
+
+def test_batch_workers_share_one_risk_model_per_spec():
+    from alphaadj_drake.models.registry import shared_risk_model
+
+    assert shared_risk_model("oracle") is shared_risk_model("oracle")
+    assert shared_risk_model("oracle_geometric") is not shared_risk_model("oracle")
+    with pytest.raises(ValueError, match="unknown risk backend"):
+        shared_risk_model("nonsense")

@@ -128,17 +128,12 @@ class StageRow:
         return (self.collisions + self.errors, self.timeouts, t)
 
 
-_MODELS: dict = {}
-
-
 def _rollout(task: tuple) -> dict:
     from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
-    from alphaadj_drake.models.registry import make_risk_model
+    from alphaadj_drake.models.registry import shared_risk_model
 
     _, index, scenario, method, risk, params = task
-    if risk not in _MODELS:
-        _MODELS[risk] = make_risk_model(risk)
-    model = _MODELS[risk]
+    model = shared_risk_model(risk)
     config = RolloutConfig(scenario=scenario, env=scenario.env, method=method, risk=risk,
                            seed=index, params=params, randomize=False)
     m = run_rollout(config, risk_model=model).metrics

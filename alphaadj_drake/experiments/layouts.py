@@ -53,6 +53,7 @@ from alphaadj_drake.scenarios.schema import (
 MOTIONS = ("static", "sinusoid", "linear")
 FAMILIES = ("scatter", "corridor", "doorway", "dense", "crossing")
 STARTS = ("plain", "away", "close")   # start variants, on any family
+CLOSE_START_ATTEMPTS = 5000           # candidate spots for the close start's extra obstacle
 _FAMILY_TAGS = {"corridor": 1, "doorway": 2, "dense": 3, "crossing": 4}  # rng stream per family
 
 
@@ -416,7 +417,8 @@ def _start_variant(scenario: Scenario, seed: int, family: str, start: str, spec:
         scenario.start = [0.0, 0.0, math.remainder(psi, 2.0 * math.pi)]
     elif start == "close":
         near = dc.replace(spec, start_clearance=0.0)
-        for _ in range(100):
+        # Movers that sweep the start area cross most spots: draw many (a rejected one is cheap).
+        for _ in range(CLOSE_START_ATTEMPTS):
             r, gap, bearing = rng.uniform(0.2, 0.4), rng.uniform(0.05, 0.2), rng.uniform(-1, 1)
             d = robot_radius + r + gap
             ob = _obstacle(rng, f"c{len(scenario.obstacles)}",

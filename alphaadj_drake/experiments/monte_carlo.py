@@ -202,11 +202,8 @@ def collision_analysis(traj: dict, scenario: Scenario, robot_radius: float,
     }
 
 
-_MODEL = None   # the risk model of this worker process
-
-
 def _worker_init(risk: str) -> None:
-    global _MODEL
+    """One thread per numeric library, and the risk model loaded before the first layout."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     try:
@@ -215,9 +212,9 @@ def _worker_init(risk: str) -> None:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    from alphaadj_drake.models.registry import make_risk_model
+    from alphaadj_drake.models.registry import shared_risk_model
 
-    _MODEL = make_risk_model(risk)
+    shared_risk_model(risk)
 
 
 def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: str = "modeled",
@@ -235,7 +232,8 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
     if parse_method(method, params).fixed_alpha is not None:
         model = None   # the rollout skips the camera and the model of a fixed alpha
     else:
-        model = model if model is not None else _MODEL
+        from alphaadj_drake.models.registry import shared_risk_model
+        model = model if model is not None else shared_risk_model(risk)
     started = time.perf_counter()
     family, start = family_of(seed, families), start_of(seed, families, starts)
     scenario = random_layout(seed, spec, robot_radius, env, family, start)

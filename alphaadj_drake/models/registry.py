@@ -4,6 +4,8 @@ backend fed a constant grey frame: what it knows without seeing)."""
 
 from __future__ import annotations
 
+import functools
+
 from alphaadj_drake.models.base import RiskModel
 
 RISK_SPEC_HELP = ("oracle | oracle_geometric | oracle_predictive | embedded | tiny | llava:PATH | "
@@ -52,3 +54,10 @@ def make_risk_model(spec: str, **options) -> RiskModel:
         from alphaadj_drake.models.http_client import HttpRiskModel
         return HttpRiskModel(spec, **options)
     raise ValueError(f"unknown risk backend {spec!r}: use one of {RISK_SPEC_HELP}")
+
+
+@functools.cache
+def shared_risk_model(spec: str) -> RiskModel:
+    """One backend per spec in this process, for batch workers that reuse it across rollouts
+    (the Monte-Carlo, the calibration); callers must not close it."""
+    return make_risk_model(spec)
