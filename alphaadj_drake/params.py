@@ -84,18 +84,26 @@ class NominalParams:
                        low_open=True)
 
 
-UNICYCLE_MODES = ("heading", "reversible", "lookahead", "executable")
+UNICYCLE_MODES = ("heading", "reversible", "lookahead", "executable", "heading_safe")
 
 
 @dc.dataclass
 class UnicycleParams:
-    """u_safe -> (v, omega). ``mode`` is 'heading' (the paper's), 'reversible', 'lookahead' or
+    """u_safe -> (v, omega). ``mode`` is 'heading' (the paper's), 'reversible', 'lookahead',
     'executable' (the look-ahead point with the wheel and acceleration limits in the QP, so the
-    command keeps the barrier; see systems/unicycle_command.py and systems/cbf_qp_controller.py)."""
+    command keeps the barrier) or 'heading_safe' (the paper's conversion, v clipped to what keeps
+    the barrier on the base's centre); see systems/unicycle_command.py and
+    systems/cbf_qp_controller.py."""
 
     mode: str = "heading"
     heading_gain: float = 2.5       # 1/s, omega = k * heading error ('heading', 'reversible')
     lookahead: float = 0.15         # m, look-ahead distance l ('lookahead', 'executable')
+    # 'lookahead', 'executable': the look-ahead point's disc is R + max(padding, l), not
+    # R + padding + l: the padding absorbs l (the base still never touches).
+    lookahead_in_padding: bool = False
+    # m, the centre's clearance that 'heading_safe' keeps at the wheels (below cbf.padding, so
+    # the QP's point barrier, not the speed filter, shapes the path).
+    safe_margin: float = 0.05
 
     def validate(self) -> None:
         if self.mode not in UNICYCLE_MODES:
@@ -103,6 +111,7 @@ class UnicycleParams:
                              f"got {self.mode!r}")
         require_finite("unicycle", "heading_gain", self.heading_gain, low=0.0, low_open=True)
         require_finite("unicycle", "lookahead", self.lookahead, low=0.0, low_open=True)
+        require_finite("unicycle", "safe_margin", self.safe_margin, low=0.0)
 
 
 @dc.dataclass
@@ -263,4 +272,8 @@ class AlphaAdjParams:
     def validate(self) -> "AlphaAdjParams":
         for f in dc.fields(self):
             getattr(self, f.name).validate()
+        if self.unicycle.mode == "heading_safe" and self.unicycle.safe_margin > self.cbf.padding:
+            raise ValueError(f"unicycle.safe_margin ({self.unicycle.safe_margin}) must be <= "
+                             f"cbf.padding ({self.cbf.padding}): the speed filter keeps less "
+                             "clearance than the QP, or it would stop the base at the padding")
         return self

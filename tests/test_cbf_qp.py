@@ -375,3 +375,35 @@ def test_executable_barrier_guards_the_look_ahead_point_and_brakes_within_the_bo
         assert sys.GetOutputPort("qp_status").Eval(ctx)[0] == status
         assert braked - 1e-12 <= u[0] < 0.3
         assert u[0] == pytest.approx(u_x, abs=1e-6)
+
+
+def _pushes_back(params, point_gap, r=0.4):
+    """Whether, facing a static obstacle whose surface is ``point_gap`` beyond the robot's
+    radius from the look-ahead point, the executable controller moves off u_nom = 0."""
+    sys = CbfQpController.from_params([r], params)
+    ctx = sys.CreateDefaultContext()
+    la = params.unicycle.lookahead
+    sys.GetInputPort("robot_state").FixValue(ctx, [0.0, 0.0, 0.0])
+    sys.GetInputPort("velocity").FixValue(ctx, [0.0, 0.0])
+    sys.GetInputPort("obstacle_states").FixValue(ctx, pack_obstacle_states(
+        [[la + params.robot.radius + r + point_gap, 0.0]], [[0.0, 0.0]]))
+    sys.GetInputPort("u_nom").FixValue(ctx, [0.0, 0.0])
+    sys.GetInputPort("alpha_final").FixValue(ctx, [1.0])
+    u = sys.GetOutputPort("u_safe").Eval(ctx)
+    if not np.allclose(u, 0.0, atol=1e-7):
+        assert u[0] < -1e-4
+        return True
+    return False
+
+
+@pytest.mark.parametrize("lookahead", [0.10, 0.15, 0.20])
+def test_lookahead_in_padding_makes_the_disc_the_larger_of_padding_and_lookahead(lookahead):
+    params = AlphaAdjParams()
+    params.unicycle.mode = "executable"
+    params.unicycle.lookahead = lookahead
+    pad = params.cbf.padding
+    assert _pushes_back(params, pad + lookahead - 0.01)          # R + padding + l
+    assert not _pushes_back(params, pad + lookahead + 0.01)
+    params.unicycle.lookahead_in_padding = True
+    disc = max(pad, lookahead)
+    assert _pushes_back(params, disc - 0.01) and not _pushes_back(params, disc + 0.01)

@@ -28,12 +28,12 @@ def finite_commands(traj):
 HEADING_DRIVES_IN = (
     "finding: the default 'heading' unicycle conversion drives forward (v = |u| cos err > 0) "
     "while it turns toward a u_safe that points away, so from inside the padding the robot "
-    "arcs into the obstacle; 'reversible' and 'lookahead' back out. See the report.")
+    "arcs into the obstacle; 'reversible', 'lookahead', 'executable' and 'heading_safe' back out. See the report.")
 
 
 @pytest.mark.parametrize("mode", [
     pytest.param("heading", marks=pytest.mark.xfail(strict=True, reason=HEADING_DRIVES_IN)),
-    "reversible", "lookahead", "executable"])
+    "reversible", "lookahead", "executable", "heading_safe"])
 def test_start_inside_the_padded_radius_backs_out_without_nan(mode):
     # Clearance 0.05 m at the start, inside the 0.10 m padding: h < 0 from step 0.
     ob = Obstacle(name="close", center=[0.65, 0.03], radius=0.30)

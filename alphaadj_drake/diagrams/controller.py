@@ -130,6 +130,8 @@ class AlphaAdjController(Diagram):
         b.Connect(self.nominal.GetOutputPort("u_nom"), self.cbf.GetInputPort("u_nom"))
         b.Connect(alpha_final, self.cbf.GetInputPort("alpha_final"))
         b.Connect(self.cbf.GetOutputPort("u_safe"), self.unicycle.GetInputPort("u_safe"))
+        if self.unicycle.HasInputPort("v_bounds"):   # the heading_safe mode
+            b.Connect(self.cbf.GetOutputPort("v_bounds"), self.unicycle.GetInputPort("v_bounds"))
 
         b.ExportOutput(self.unicycle.GetOutputPort("command"), "command")
         b.ExportOutput(alpha_final, "alpha_final")

@@ -132,6 +132,74 @@ def cbf_constraints(p, centers, velocities, radii_sum, alpha):
     return rows[:, :2], rows[:, 2]
 
 
+def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
+                         reach=None, brake_accel=None) -> tuple[float, float]:
+    """Bounds lo <= v <= hi on the forward speed for which the base's centre, moving at
+    v [cos psi, sin psi], keeps every barrier row (the paper's rows, on the centre): a unit row
+    a . u >= b gives k v >= b with k = a . [cos psi, sin psi], a lower bound where k > 0 and an
+    upper one where k < 0. Within [-v_max, v_max] and ``reach`` (lo, hi), what one step's
+    acceleration reaches (reverse allowed). When the rows conflict there, lo = hi = the v of
+    least worst violation. Rows across the heading (|k| < 1e-9) leave v free: only turning
+    changes them. With ``brake_accel`` a (m/s^2), the robot's own approach speed -k v toward
+    each obstacle is also kept within what braking at a |k| stops in the gap
+    g_j = |p - c_j| - radii_sum_j: -k v <= sqrt(2 a |k| g_j), the braking-aware bound (a
+    mover's own approach is the barrier row's: braking cannot undo it). A zero-distance row
+    brakes (v nearest 0 within reach), as the QP does. A non-finite input gives (nan, nan)."""
+    lo_lim, hi_lim = -float(v_max), float(v_max)
+    if reach is not None:
+        r_lo, r_hi = float(reach[0]), float(reach[1])
+        if not (math.isfinite(r_lo) and math.isfinite(r_hi)):
+            return math.nan, math.nan   # min/max would clamp a NaN away
+        if r_lo > r_hi:
+            raise ValueError(f"heading_speed_bounds: reach must be (lo, hi) with lo <= hi, "
+                             f"got {(r_lo, r_hi)!r}")
+        lo_lim, hi_lim = max(lo_lim, r_lo), min(hi_lim, r_hi)
+    if not math.isfinite(psi):
+        return math.nan, math.nan
+    c, s = math.cos(psi), math.sin(psi)
+    rows = barrier_rows(p, centers, velocities, radii_sum, alpha)
+    if not math.isfinite(sum(ax + ay + b for ax, ay, b in rows) + c + s + lo_lim + hi_lim):
+        return math.nan, math.nan
+    lo, hi, ks, bs = lo_lim, hi_lim, [], []
+    radii = per_obstacle(radii_sum, len(rows))
+    for j, (ax, ay, b) in enumerate(rows):
+        norm = math.hypot(ax, ay)
+        if norm < 1e-9:
+            if b > 0.0:   # zero distance: no direction helps
+                stop = min(hi_lim, max(lo_lim, 0.0))
+                return stop, stop
+            continue
+        k, b = (ax * c + ay * s) / norm, b / norm
+        if abs(k) <= 1e-9:
+            continue
+        if brake_accel is not None:
+            gap = 0.5 * norm - float(radii[j])
+            # k v >= -sqrt(2 a |k| gap): a row like the barrier's.
+            b = max(b, -math.sqrt(2.0 * brake_accel * abs(k) * max(gap, 0.0)))
+        if k > 0.0:
+            lo = max(lo, b / k)
+        else:
+            hi = min(hi, b / k)
+        ks.append(k)
+        bs.append(b)
+    if lo <= hi:
+        return lo, hi
+    v = _least_worst_violation(np.array(ks), np.array(bs), lo_lim, hi_lim)
+    return v, v
+
+
+def _least_worst_violation(k, b, lo, hi, iterations: int = 60) -> float:
+    """argmin over [lo, hi] of max_j (b_j - k_j v), a convex piecewise-linear function
+    (ternary search)."""
+    for _ in range(iterations):
+        m1, m2 = lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0
+        if np.max(b - k * m1) <= np.max(b - k * m2):
+            hi = m2
+        else:
+            lo = m1
+    return 0.5 * (lo + hi)
+
+
 def _options(prog: MathematicalProgram, clarabel: dict) -> None:
     options = SolverOptions()
     for solver_id, values in ((ClarabelSolver.id(), clarabel), (ScsSolver.id(), SCS_OPTIONS)):
@@ -345,12 +413,16 @@ class CbfQpController(LeafSystem):
     radii grown by l (pair it with UnicycleCommand's 'lookahead' mode). With
     ``wheel_limits`` too (the executable mode, pair it with 'executable'), u is
     kept in the box of body velocities [v, l omega] that the base reaches in one
-    step from the measured ``velocity``, so the command maps back to u_safe exactly.
+    step from the measured ``velocity``, so the command maps back to u_safe exactly. With
+    ``speed_limits`` (the heading_safe mode, no look-ahead) it also reads ``velocity`` and
+    outputs ``v_bounds``: heading_speed_bounds on the base's centre, the barrier
+    ``safe_margin`` from contact, within one step's reach and the braking bound.
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
                  *, lookahead: float = 0.0, use_obstacle_velocity: bool = True,
-                 wheel_limits: WheelLimits | None = None):
+                 wheel_limits: WheelLimits | None = None,
+                 speed_limits: WheelLimits | None = None, safe_margin: float = 0.0):
         super().__init__()
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
@@ -371,8 +443,23 @@ class CbfQpController(LeafSystem):
         self._obstacles = self.DeclareVectorInputPort("obstacle_states", OBSTACLE_STATE_SIZE * len(radii))
         self._u_nom = self.DeclareVectorInputPort("u_nom", 2)
         self._alpha = self.DeclareVectorInputPort("alpha_final", 1)
+        self._speed_limits = None
+        if speed_limits is not None:
+            speed_limits.validate()
+            if self._limits is not None or self._lookahead > 0.0:
+                raise ValueError("CbfQpController: speed_limits (the heading_safe mode) bound "
+                                 "the centre's speed: use them without lookahead and "
+                                 "wheel_limits")
+            if not (math.isfinite(safe_margin) and 0.0 <= safe_margin <= padding):
+                raise ValueError("CbfQpController: safe_margin must be within [0, padding] "
+                                 f"= [0, {padding}], got {safe_margin!r}")
+            self._speed_limits = dc.replace(speed_limits, v_max=min(speed_limits.v_max, v_max))
+            # The speed filter keeps the centre safe_margin clear (the QP's rows keep the
+            # padding): the point barrier shapes the path, the filter rules out contact.
+            self._speed_radii_sum = radii + robot_radius + safe_margin
         self._velocity = (self.DeclareVectorInputPort("velocity", 2)
-                          if self._limits is not None else None)
+                          if self._limits is not None or self._speed_limits is not None
+                          else None)
         self._solution = self.DeclareCacheEntry(
             "cbf_qp_solution",
             ValueProducer(allocate=lambda: AbstractValue.Make(BasicVector(3)),
@@ -381,20 +468,28 @@ class CbfQpController(LeafSystem):
         tickets = {self._solution.ticket()}
         self.DeclareVectorOutputPort("u_safe", 2, self._calc_u_safe, tickets)
         self.DeclareVectorOutputPort("qp_status", 1, self._calc_qp_status, tickets)
+        if self._speed_limits is not None:
+            self.DeclareVectorOutputPort("v_bounds", 2, self._calc_v_bounds,
+                                         {self.all_input_ports_ticket()})
 
     @classmethod
     def from_params(cls, obstacle_radii, params) -> CbfQpController:
         """The controller that ``params.unicycle.mode`` needs (an AlphaAdjParams): the
-        look-ahead point for 'lookahead' and 'executable', the wheel box for 'executable'."""
+        look-ahead point for 'lookahead' and 'executable', the wheel box for 'executable', the
+        speed bounds (``v_bounds``) for 'heading_safe'."""
         mode = params.unicycle.mode
         lookahead = params.unicycle.lookahead if mode in ("lookahead", "executable") else 0.0
-        limits = None
-        if mode == "executable":
-            r = params.robot
-            limits = WheelLimits(r.v_max, r.omega_max, r.accel_max, r.yaw_accel_max)
-        return cls(obstacle_radii, params.robot.radius, params.cbf.padding, params.cbf.v_max,
+        r = params.robot
+        base = WheelLimits(r.v_max, r.omega_max, r.accel_max, r.yaw_accel_max)
+        limits = base if mode == "executable" else None
+        speed_limits = base if mode == "heading_safe" else None
+        padding = params.cbf.padding
+        if lookahead > 0.0 and params.unicycle.lookahead_in_padding:
+            padding = max(padding - lookahead, 0.0)
+        return cls(obstacle_radii, params.robot.radius, padding, params.cbf.v_max,
                    lookahead=lookahead, use_obstacle_velocity=params.cbf.use_obstacle_velocity,
-                   wheel_limits=limits)
+                   wheel_limits=limits, speed_limits=speed_limits,
+                   safe_margin=params.unicycle.safe_margin if speed_limits is not None else 0.0)
 
     def _calc_solution(self, context, value):
         x = self._state.Eval(context)
@@ -414,6 +509,19 @@ class CbfQpController(LeafSystem):
         u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum,
                                  alpha, box)
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
+
+    def _calc_v_bounds(self, context, output: BasicVector):
+        x = self._state.Eval(context)
+        centers, velocities = unpack_obstacle_states(self._obstacles.Eval(context))
+        if not self._use_obstacle_velocity:
+            velocities = np.zeros_like(velocities)
+        alpha = float(self._alpha.Eval(context)[0])
+        lo, hi = wheel_box(self._velocity.Eval(context), self._speed_limits, 1.0)
+        # A non-finite input gives NaN bounds: the unicycle then stops.
+        output.SetFromVector(heading_speed_bounds(
+            x[:2], x[2], centers, velocities, self._speed_radii_sum,
+            alpha if not alpha < 0.0 else 0.0, self._speed_limits.v_max, (lo[0], hi[0]),
+            self._speed_limits.accel_max))
 
     def _calc_u_safe(self, context, output: BasicVector):
         output.SetFromVector(self._solution.Eval(context).get_value()[:2])

@@ -10,7 +10,10 @@ p_l with its radius grown by l, which makes the point model exact for the unicyc
 [v, l omega] = R(psi)^T u within the speed limits and what one step's accelerations reach,
 so the command reproduces u_safe exactly and the base executes it in one step (the
 single-integrator-to-unicycle map of the Robotarium: Wilson et al., IEEE Control Systems
-Magazine 40(1), 2020).
+Magazine 40(1), 2020). 'heading_safe': the paper's heading conversion, with v then clipped
+to CbfQpController's ``v_bounds``: the speeds along the heading for which the base's own
+centre keeps every barrier row, within one step's reach (reverse allowed). The barrier then
+holds for the velocity the wheels execute, while omega still turns toward u_safe.
 """
 
 from __future__ import annotations
@@ -23,7 +26,23 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from alphaadj_drake.params import UnicycleParams
 
 
-def velocity_to_unicycle(u: np.ndarray, psi: float, params: UnicycleParams) -> np.ndarray:
+def velocity_to_unicycle(u: np.ndarray, psi: float, params: UnicycleParams,
+                         v_bounds=None) -> np.ndarray:
+    """(v, omega) for u_safe ``u`` at heading ``psi``; ``v_bounds`` (lo, hi) clip v in the
+    'heading_safe' mode (non-finite bounds stop the base: v = 0, omega kept)."""
+    if params.mode == "heading_safe":
+        if v_bounds is None:
+            raise ValueError("velocity_to_unicycle: the heading_safe mode needs v_bounds "
+                             "(CbfQpController's output of that name)")
+        v, omega = _heading(u, psi, params)
+        lo, hi = float(v_bounds[0]), float(v_bounds[1])
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return np.array([0.0, omega])
+        return np.array([min(hi, max(lo, v)), omega])
+    return _heading(u, psi, params)
+
+
+def _heading(u: np.ndarray, psi: float, params: UnicycleParams) -> np.ndarray:
     ux, uy = float(u[0]), float(u[1])
     if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(psi)):
         return np.zeros(2)
@@ -52,9 +71,12 @@ class UnicycleCommand(LeafSystem):
         self._p = params
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._u_safe = self.DeclareVectorInputPort("u_safe", 2)
+        self._v_bounds = (self.DeclareVectorInputPort("v_bounds", 2)
+                          if params.mode == "heading_safe" else None)
         self.DeclareVectorOutputPort("command", 2, self._calc_command)
 
     def _calc_command(self, context, output: BasicVector):
         psi = self._state.Eval(context)[2]
         u = self._u_safe.Eval(context)
-        output.SetFromVector(velocity_to_unicycle(u, psi, self._p))
+        bounds = self._v_bounds.Eval(context) if self._v_bounds is not None else None
+        output.SetFromVector(velocity_to_unicycle(u, psi, self._p, bounds))
