@@ -123,9 +123,10 @@ def test_peak_speed_of_each_motion():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "finding: random layouts collide (10.5% of 1000 with AlphaAdj + embedded; 1.8% of the 603 "
-    "whose movers never outpace v_max, 24% of the others): movers faster than v_max, and the "
-    "heading-mode unicycle turning in place. Seeds and analysis: the issue notes, "
+    "finding: random layouts collide (session 7, 1000 layouts of all families and starts, "
+    "AlphaAdj + embedded: 12.8% in heading mode, 6.2% of the 645 whose movers never outpace "
+    "v_max; 7.4% and 1.6% with unicycle.mode heading_safe): movers faster than v_max, the "
+    "heading conversion driving in while it turns, pinches. Seeds and analysis: README, "
     "benchmarks/monte_carlo.py"))
 def test_no_layout_collides(batch):
     _, s = batch
