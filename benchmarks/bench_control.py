@@ -169,8 +169,8 @@ def main(argv=None) -> int:
     step = control_step(samples // 5, "heading_safe")
     rows.append(("  same, unicycle.mode heading_safe (speed bounds on the centre), median",
                  f"{np.median(step):.1f} us", "",
-                 f"p99 {np.percentile(step, 99):.1f} us; the paper's QP plus one pass over the "
-                 "rows for the v bounds"))
+                 f"p99 {np.percentile(step, 99):.1f} us; the paper's QP plus the v bounds (random "
+                 "poses, often inside an obstacle: most rows conflict there)"))
     rt, ref = closed_loop("oracle", "toy", 2 if args.quick else 5)
     rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x",
                  f"cluttered, oracle risk, 1800 steps; runs {_spread(rt)}; "

@@ -188,16 +188,18 @@ def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
     return v, v
 
 
-def _least_worst_violation(k, b, lo, hi, iterations: int = 60) -> float:
-    """argmin over [lo, hi] of max_j (b_j - k_j v), a convex piecewise-linear function
-    (ternary search)."""
-    for _ in range(iterations):
-        m1, m2 = lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0
-        if np.max(b - k * m1) <= np.max(b - k * m2):
-            hi = m2
-        else:
-            lo = m1
-    return 0.5 * (lo + hi)
+def _least_worst_violation(k, b, lo, hi) -> float:
+    """argmin over [lo, hi] of f(v) = max_j (b_j - k_j v), exactly: f is the upper envelope of
+    lines, so its minimum lies at an end of the interval or where a falling line (k > 0) meets
+    a rising one (k < 0)."""
+    rising, falling = k < 0.0, k > 0.0
+    candidates = [np.array([lo, hi])]
+    if rising.any() and falling.any():
+        dk = k[falling][:, None] - k[rising][None, :]
+        candidates.append(((b[falling][:, None] - b[rising][None, :]) / dk).ravel())
+    v = np.clip(np.concatenate(candidates), lo, hi)
+    worst = np.max(b[:, None] - k[:, None] * v[None, :], axis=0)
+    return float(v[int(np.argmin(worst))])
 
 
 def _options(prog: MathematicalProgram, clarabel: dict) -> None:
