@@ -319,6 +319,11 @@ def frames_job(plan: Plan) -> runner.Job:
 
 
 def plan_tasks(plan: Plan) -> list[runner.Task]:
+    """The tasks that run: every planned one but those whose row is shared (shared_job)."""
+    return [t for t in _planned_tasks(plan) if shared_job(plan, t.job) is None]
+
+
+def _planned_tasks(plan: Plan) -> list[runner.Task]:
     tasks = [runner.Task(j, save_trajectory=j.seed == plan.seed) for j in runner.make_jobs(
         plan.envs, plan.scenarios, plan.methods, plan.risks, plan.latencies, plan.seeds)]
     semantic = [s for s in plan.scenarios if s in SEMANTIC_SCENARIOS]
@@ -332,7 +337,7 @@ def plan_tasks(plan: Plan) -> list[runner.Task]:
             [report.SWEEP_ENV], [report.SWEEP_SCENARIO], sweep, plan.risks, plan.latencies,
             range(plan.seed, plan.seed + plan.sweep_runs))]
     tasks.append(runner.Task(frames_job(plan), save_trajectory=True, record_frames=True))
-    return [t for t in runner.merge_tasks(tasks) if shared_job(plan, t.job) is None]
+    return runner.merge_tasks(tasks)
 
 
 def shared_job(plan: Plan, job: runner.Job) -> Optional[runner.Job]:
@@ -349,17 +354,10 @@ def shared_job(plan: Plan, job: runner.Job) -> Optional[runner.Job]:
 
 
 def planned_jobs(plan: Plan) -> list[runner.Job]:
-    """Every job the report reads: the ones that run, and the ones whose row is shared."""
-    ran = plan_tasks(plan)
-    shared = [j for r in plan.risks if r != figure_plan(plan).risk for j in runner.make_jobs(
-        plan.envs, plan.scenarios, plan.methods, [r], plan.latencies, plan.seeds)
-        if shared_job(plan, j) is not None]
-    if plan.has_sweep:
-        shared += [j for j in runner.make_jobs(
-            [report.SWEEP_ENV], [report.SWEEP_SCENARIO],
-            [f"fixed:{a:g}" for a in plan.sweep_alphas], plan.risks, plan.latencies,
-            range(plan.seed, plan.seed + plan.sweep_runs)) if shared_job(plan, j) is not None]
-    return [t.job for t in ran] + list(dict.fromkeys(shared))
+    """Every job the report reads: the ones that run, then the ones whose row is shared."""
+    jobs = [t.job for t in _planned_tasks(plan)]
+    shared = {j for j in jobs if shared_job(plan, j) is not None}
+    return [j for j in jobs if j not in shared] + [j for j in jobs if j in shared]
 
 
 def figure_plan(plan: Plan) -> figures.FigurePlan:
@@ -372,16 +370,16 @@ def figure_plan(plan: Plan) -> figures.FigurePlan:
                               frames_job=frames_job(plan))
 
 
-def plan_rows(plan: Plan) -> tuple[list[dict], int]:
-    """The rows of this plan's jobs (the latest per job, current params only; a shared job's row
-    is its stand-in's, under its own risk), and how many rows of results.csv were made with
-    other parameters."""
+def plan_rows(plan: Plan, jobs: Optional[list] = None) -> tuple[list[dict], int]:
+    """The rows of ``jobs`` (default planned_jobs(plan); the latest per job, current params
+    only; a shared job's row is its stand-in's, under its own risk), and how many rows of
+    results.csv were made with other parameters."""
     all_rows = runner.read_results(plan.out / runner.RESULTS_FILE)
     sha = runner.params_sha(plan.params)
     rows = runner.latest_rows(all_rows, sha)
     stale = sum(1 for r in all_rows if r.get("params_sha") != sha)
     out = []
-    for job in planned_jobs(plan):
+    for job in planned_jobs(plan) if jobs is None else jobs:
         source = shared_job(plan, job)
         if source is not None and source.key() in rows:
             # A fixed alpha's row says which backend it ran under, as a row of its own would.
@@ -420,12 +418,13 @@ def run(args: argparse.Namespace) -> int:
             print("interrupted: finished rows are in results.csv; rerun the same command to "
                   "resume", file=sys.stderr)
             return 130
-    rows, other_params = plan_rows(plan)
+    jobs = planned_jobs(plan)
+    rows, other_params = plan_rows(plan, jobs)
     if other_params:
         print(f"note: {other_params} rows of {plan.out / runner.RESULTS_FILE} were made with "
               "other parameters and are ignored (their jobs rerun unless --report-only)",
               file=sys.stderr)
-    n_planned = len(planned_jobs(plan))
+    n_planned = len(jobs)
     n_shared = n_planned - len(tasks)
     settings = {
         "runs per setup": f"{plan.runs} (seeds {plan.seed}..{plan.seed + plan.runs - 1})",

@@ -157,7 +157,8 @@ def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
     if not math.isfinite(psi):
         return math.nan, math.nan
     c, s = math.cos(psi), math.sin(psi)
-    rows = barrier_rows(p, centers, velocities, radii_sum, alpha)
+    alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
+    rows = barrier_rows(p, centers, velocities, radii_sum, alpha_c)
     if not math.isfinite(sum(ax + ay + b for ax, ay, b in rows) + c + s + lo_lim + hi_lim):
         return math.nan, math.nan
     lo, hi, ks, bs = lo_lim, hi_lim, [], []
@@ -493,11 +494,16 @@ class CbfQpController(LeafSystem):
                    wheel_limits=limits, speed_limits=speed_limits,
                    safe_margin=params.unicycle.safe_margin if speed_limits is not None else 0.0)
 
-    def _calc_solution(self, context, value):
-        x = self._state.Eval(context)
+    def _obstacles_seen(self, context):
+        """The obstacles' centres and the velocities the barrier uses (zero if it ignores them)."""
         centers, velocities = unpack_obstacle_states(self._obstacles.Eval(context))
         if not self._use_obstacle_velocity:
             velocities = np.zeros_like(velocities)
+        return centers, velocities
+
+    def _calc_solution(self, context, value):
+        x = self._state.Eval(context)
+        centers, velocities = self._obstacles_seen(context)
         u_nom = self._u_nom.Eval(context)
         alpha = float(self._alpha.Eval(context)[0])
         p = np.asarray(x[:2], float)
@@ -514,16 +520,13 @@ class CbfQpController(LeafSystem):
 
     def _calc_v_bounds(self, context, output: BasicVector):
         x = self._state.Eval(context)
-        centers, velocities = unpack_obstacle_states(self._obstacles.Eval(context))
-        if not self._use_obstacle_velocity:
-            velocities = np.zeros_like(velocities)
+        centers, velocities = self._obstacles_seen(context)
         alpha = float(self._alpha.Eval(context)[0])
         lo, hi = wheel_box(self._velocity.Eval(context), self._speed_limits, 1.0)
         # A non-finite input gives NaN bounds: the unicycle then stops.
         output.SetFromVector(heading_speed_bounds(
-            x[:2], x[2], centers, velocities, self._speed_radii_sum,
-            alpha if not alpha < 0.0 else 0.0, self._speed_limits.v_max, (lo[0], hi[0]),
-            self._speed_limits.accel_max))
+            x[:2], x[2], centers, velocities, self._speed_radii_sum, alpha,
+            self._speed_limits.v_max, (lo[0], hi[0]), self._speed_limits.accel_max))
 
     def _calc_u_safe(self, context, output: BasicVector):
         output.SetFromVector(self._solution.Eval(context).get_value()[:2])

@@ -34,15 +34,15 @@ def velocity_to_unicycle(u: np.ndarray, psi: float, params: UnicycleParams,
         if v_bounds is None:
             raise ValueError("velocity_to_unicycle: the heading_safe mode needs v_bounds "
                              "(CbfQpController's output of that name)")
-        v, omega = _heading(u, psi, params)
+        v, omega = _unbounded_command(u, psi, params)
         lo, hi = float(v_bounds[0]), float(v_bounds[1])
         if not (math.isfinite(lo) and math.isfinite(hi)):
             return np.array([0.0, omega])
         return np.array([min(hi, max(lo, v)), omega])
-    return _heading(u, psi, params)
+    return _unbounded_command(u, psi, params)
 
 
-def _heading(u: np.ndarray, psi: float, params: UnicycleParams) -> np.ndarray:
+def _unbounded_command(u: np.ndarray, psi: float, params: UnicycleParams) -> np.ndarray:
     ux, uy = float(u[0]), float(u[1])
     if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(psi)):
         return np.zeros(2)
