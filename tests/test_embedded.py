@@ -286,14 +286,17 @@ def test_training_on_a_tiny_dataset_runs_and_its_loss_decreases(tiny_data, tmp_p
     assert out.is_file() and out.with_suffix(".md").is_file() and out.with_suffix(".json").is_file()
     card = out.with_suffix(".md").read_text()
     assert "Spearman" in card and "predictive" in card and "AUROC" in card
+    assert "kind_probe" not in summary and "--kind-probe" not in card   # only when asked
     model = emb.EmbeddedRiskModel.load(out)
     assert model.estimate(_query(np.zeros((240, 320, 3), np.uint8))).valid
     m = evaluate(out, tiny_data)
     assert m["n"] == 40 and 0.0 <= m["mae"] <= 1.0
     # Seeded: the same seed gives the same weights (the header's metadata order may vary).
     again = tmp_path / "again.safetensors"
-    train(tiny_data, again, epochs=12, seed=0, batch_size=16, threads=1, val_fraction=0.25,
-          log=lambda _: None)
+    probed = train(tiny_data, again, epochs=12, seed=0, batch_size=16, threads=1,
+                   val_fraction=0.25, probe_kinds=True, log=lambda _: None)
+    assert set(probed["kind_probe"]) == {"toy", "warehouse"}
+    assert "--kind-probe" in again.with_suffix(".md").read_text()
     first, second = load_file(str(out)), load_file(str(again))
     assert first.keys() == second.keys()
     assert all(torch.equal(first[k], second[k]) for k in first)

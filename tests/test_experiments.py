@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses as dc
 import math
 import shutil
 import statistics
@@ -300,25 +301,66 @@ def test_bad_options_fail_with_a_message_naming_the_option(argv, field, tmp_path
     assert not (tmp_path / "o" / "results.csv").exists()
 
 
-def test_fixed_alphas_run_once_and_share_their_row_across_risks(tmp_path):
-    """A fixed alpha never reads the risk: reproduce runs it under one risk only, and the report
-    rows of the other risk are that run's, which equals a run of its own."""
+def test_fixed_alphas_and_cap_only_run_once_and_share_their_row_across_risks(tmp_path):
+    """A fixed alpha never reads the risk, and cap only reads only when answers arrive (the
+    same for two oracles under modeled latency): reproduce runs each once, and the report rows
+    of the other risk are that run's, which equal runs of their own."""
     argv = ["--risk", "oracle,oracle_geometric", "--envs", "toy", "--scenarios", "frontal",
-            "--methods", "alphaadj", "fixed_min", "--runs", "1", "--sweep-alphas", "none",
-            "--jobs", "1", "--no-progress", "--out", str(tmp_path)]
+            "--methods", "alphaadj", "fixed_min", "cap_only", "--runs", "1",
+            "--sweep-alphas", "none", "--jobs", "1", "--no-progress", "--out", str(tmp_path)]
     assert reproduce_cli.main(argv) == 0
     plan = reproduce_cli.build_plan(_parse(argv))
     ran = {runner.row_key(r) for r in runner.read_results(tmp_path / "results.csv")}
     assert ran == {t.job.key() for t in reproduce_cli.plan_tasks(plan)}
     assert sorted(k[3] for k in ran if k[2] == "fixed_min") == ["oracle"]
+    assert sorted(k[3] for k in ran if k[2] == "cap_only") == ["oracle"]
     assert sorted(k[3] for k in ran if k[2] == "alphaadj") == ["oracle", "oracle_geometric"]
     rows, _ = reproduce_cli.plan_rows(plan)
-    fixed = {r["risk"]: r for r in rows if r["method"] == "fixed_min"}
-    assert sorted(fixed) == ["oracle", "oracle_geometric"]
-    own = runner.run_task(runner.Task(runner.Job("toy", "frontal", "fixed_min", "oracle_geometric",
-                                                 "modeled", 0)), plan.params, None)
     skip = {"risk", "risk_backend", "params_sha", "error"}
-    for c in runner.DETERMINISTIC_COLUMNS:
-        if c not in skip:
-            assert runner._parse(c, runner._format(own[c])) == fixed["oracle_geometric"][c], c
-    assert "shared by the other risks" in (tmp_path / "report.md").read_text()
+    for method in ("fixed_min", "cap_only"):
+        shared = {r["risk"]: r for r in rows if r["method"] == method}
+        assert sorted(shared) == ["oracle", "oracle_geometric"]
+        assert shared["oracle_geometric"]["risk_backend"] == "oracle_geometric"
+        own = runner.run_task(runner.Task(runner.Job(
+            "toy", "frontal", method, "oracle_geometric", "modeled", 0)), plan.params, None)
+        for c in runner.DETERMINISTIC_COLUMNS:
+            if c not in skip:
+                assert runner._parse(c, runner._format(own[c])) == shared["oracle_geometric"][c], \
+                    (method, c)
+    assert "for the fixed alphas" in (tmp_path / "report.md").read_text()
+    # Had the stand-in missed an answer, it would no longer stand for the other oracle's run.
+    path = tmp_path / "results.csv"
+    with path.open(newline="") as f:
+        raw = list(csv.DictReader(f))
+    for r in raw:
+        if r["method"] == "cap_only":
+            r["vlm_invalid"], r["vlm_valid"] = "1", str(int(r["vlm_valid"]) - 1)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(raw[0]))
+        writer.writeheader()
+        writer.writerows(raw)
+    assert [t.job.key() for t in reproduce_cli.unshared_tasks(plan)] == [
+        ("toy", "frontal", "cap_only", "oracle_geometric", "modeled", 0)]
+    rows, _ = reproduce_cli.plan_rows(plan)
+    assert [r["risk"] for r in rows if r["method"] == "cap_only"] == ["oracle"]
+
+
+def test_cap_only_is_shared_only_with_backends_that_answer_every_query(tmp_path):
+    """An image backend (its answers may fail) or wall-clock latency runs cap only itself; a
+    stand-in run that missed an answer does not stand for an oracle's, which then runs."""
+    plan = reproduce_cli.build_plan(_parse(
+        ["--risk", "oracle,embedded,http://127.0.0.1:9/v1", "--latency", "modeled,wall",
+         "--envs", "toy", "--scenarios", "frontal", "--methods", "cap_only", "--runs", "1",
+         "--sweep-alphas", "none", "--out", str(tmp_path)]))
+    figure_risk = reproduce_cli.figure_plan(plan).risk
+    shared = {(j.risk, j.latency) for j in reproduce_cli.planned_jobs(plan)
+              if reproduce_cli.shared_job(plan, j) is not None}
+    assert shared == ({("oracle", "modeled")} if figure_risk != "oracle" else set())
+    job = runner.Job("toy", "frontal", "cap_only", "oracle", "modeled", 0)
+    answered = {"vlm_requests": 41, "vlm_valid": 40, "vlm_invalid": 0, "error": None}
+    assert reproduce_cli.shared_row_stands(job, answered)
+    assert not reproduce_cli.shared_row_stands(job, {**answered, "vlm_valid": 39,
+                                                     "vlm_invalid": 1})
+    assert not reproduce_cli.shared_row_stands(job, {**answered, "error": "boom"})
+    fixed = dc.replace(job, method="fixed_min")
+    assert reproduce_cli.shared_row_stands(fixed, {**answered, "vlm_invalid": 3})

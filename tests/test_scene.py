@@ -298,3 +298,32 @@ def test_environment_meshes_are_built_once_and_the_frame_is_unchanged(renderers)
     again = FrameRenderer(target_scenario(), "warehouse")
     assert scene._environment_visuals.cache_info().hits == hits + 1
     assert np.array_equal(again.render(pose), first)
+
+
+def test_a_rollout_scene_leaves_the_environment_out_of_proximity(monkeypatch):
+    """environment_proximity=False registers no proximity geometry for the environment's parts
+    (the robot's and the obstacles' stay), and run_rollout builds its scene so."""
+    import alphaadj_drake.diagrams.rollout as rollout
+
+    scenario = load_scenario("frontal")
+
+    def proximity_count(**kw):
+        builder = DiagramBuilder()
+        handles = add_scene(builder, scenario, "warehouse", robot_radius=ROBOT_RADIUS,
+                            camera=None, **kw)
+        return handles.scene_graph.model_inspector().NumGeometriesWithRole(Role.kProximity)
+
+    bodies = 1 + len(scenario.obstacles)
+    assert proximity_count(environment_proximity=False) == bodies
+    assert proximity_count() > bodies + 100   # the warehouse's shelves, walls and floor
+    seen = {}
+    build = rollout.build_navigation_diagram
+
+    def spy(*args, **kw):
+        seen.update(kw)
+        return build(*args, **kw)
+
+    monkeypatch.setattr(rollout, "build_navigation_diagram", spy)
+    rollout.run_rollout(rollout.RolloutConfig(scenario=scenario, env="warehouse",
+                                              method="fixed_min", seed=0))
+    assert seen["environment_proximity"] is False

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses as dc
+import math
 import os
 import sys
 import time
@@ -38,6 +39,7 @@ SUITES = {"paper": BUILTIN_SCENARIOS, "semantic": SEMANTIC_SCENARIOS,
 QUICK_SUITES = {"paper": QUICK_SCENARIOS, "semantic": ("person_steps_out", "benign_clutter"),
                 "all": QUICK_SCENARIOS + ("person_steps_out", "benign_clutter")}
 ATTRIBUTION_METHOD = "alphaadj"
+CAP_ONLY = "cap_only"                # reads when answers arrive, not their risk
 
 
 def _csv_list(text: str) -> list[str]:
@@ -341,16 +343,55 @@ def _planned_tasks(plan: Plan) -> list[runner.Task]:
 
 
 def shared_job(plan: Plan, job: runner.Job) -> Optional[runner.Job]:
-    """The job whose run stands for ``job``, or None when ``job`` runs itself. A method that
-    never reads the risk (the fixed alphas) gives the same trajectory under every risk backend,
-    so it runs once, under the figures' risk, and its row is shared by the others."""
+    """The job whose run stands for ``job``, or None when ``job`` runs itself.
+
+    A method that never reads the risk (the fixed alphas) gives the same trajectory under
+    every risk backend, so it runs once, under the figures' risk, and its row is shared by the
+    others. Cap only reads no risk value either, only when answers arrive; under modeled
+    latency that is the same for every backend that answers each query validly, so a backend
+    that does so by construction (the oracles) shares cap only's row too, provided that the
+    run it shares answered every query (shared_row_stands)."""
     from alphaadj_drake.cli.common import method_queries_risk
+    from alphaadj_drake.models.registry import answers_every_query
     risk = figure_plan(plan).risk
     # A stand-in simulator (--rollout) may read the risk whatever the method.
-    if job.risk == risk or plan.rollout != runner.DEFAULT_ROLLOUT \
-            or method_queries_risk(job.method, plan.params):
+    if job.risk == risk or plan.rollout != runner.DEFAULT_ROLLOUT:
         return None
-    return dc.replace(job, risk=risk)
+    if not method_queries_risk(job.method, plan.params):
+        return dc.replace(job, risk=risk)
+    if job.method == CAP_ONLY and job.latency.startswith("modeled") \
+            and answers_every_query(job.risk):
+        return dc.replace(job, risk=risk)
+    return None
+
+
+def shared_row_stands(job: runner.Job, row: dict) -> bool:
+    """Whether ``row`` (the run of shared_job(plan, job)) stands for ``job``: always for a
+    fixed alpha; for cap only, when none of that run's answers was invalid and it had no error
+    (a query still in flight at the end is no answer, for any backend)."""
+    if job.method != CAP_ONLY:
+        return True
+    return not row.get("error") and _count(row.get("vlm_invalid")) == 0
+
+
+def _count(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def unshared_tasks(plan: Plan) -> list[runner.Task]:
+    """The shared jobs whose stand-in's row (in results.csv) cannot stand for them: they run."""
+    rows = runner.latest_rows(runner.read_results(plan.out / runner.RESULTS_FILE),
+                              runner.params_sha(plan.params))
+    out = []
+    for job in planned_jobs(plan):
+        source = shared_job(plan, job)
+        if source is not None and source.key() in rows \
+                and not shared_row_stands(job, rows[source.key()]):
+            out.append(runner.Task(job))
+    return out
 
 
 def planned_jobs(plan: Plan) -> list[runner.Job]:
@@ -381,8 +422,9 @@ def plan_rows(plan: Plan, jobs: Optional[list] = None) -> tuple[list[dict], int]
     out = []
     for job in planned_jobs(plan) if jobs is None else jobs:
         source = shared_job(plan, job)
-        if source is not None and source.key() in rows:
-            # A fixed alpha's row says which backend it ran under, as a row of its own would.
+        if source is not None and source.key() in rows \
+                and shared_row_stands(job, rows[source.key()]):
+            # A shared row says which backend it stands for, as a row of its own would.
             out.append({**rows[source.key()], "risk": job.risk, "risk_backend": job.risk})
         elif job.key() in rows:   # its own run (e.g. an older results.csv)
             out.append(rows[job.key()])
@@ -411,6 +453,18 @@ def run(args: argparse.Namespace) -> int:
             summary = runner.run_batch(tasks, plan.out, params=plan.params, jobs=plan.jobs,
                                        executor=plan.executor, ray_address=plan.ray_address,
                                        progress=plan.progress, rollout=plan.rollout)
+            unshared = unshared_tasks(plan)
+            if unshared:
+                extra = runner.run_batch(unshared, plan.out, params=plan.params, jobs=plan.jobs,
+                                         executor=plan.executor, ray_address=plan.ray_address,
+                                         progress=plan.progress, rollout=plan.rollout)
+                summary = dc.replace(summary, total=summary.total + extra.total,
+                                     ran=summary.ran + extra.ran,
+                                     skipped=summary.skipped + extra.skipped,
+                                     errors=summary.errors + extra.errors,
+                                     wall_s=summary.wall_s + extra.wall_s,
+                                     error_messages=summary.error_messages
+                                     + extra.error_messages)
         except ValueError as e:  # e.g. an old results.csv with other columns
             print(f"alphaadj reproduce: error: {e}", file=sys.stderr)
             return 2
@@ -434,9 +488,10 @@ def run(args: argparse.Namespace) -> int:
            if plan.attribution_risks else {}),
         "sweep": (f"fixed α {', '.join(f'{a:g}' for a in plan.sweep_alphas)}, "
                   f"{plan.sweep_runs} runs each" if plan.has_sweep else "not run"),
-        **({"fixed alphas": f"one run per seed, under risk {figure_plan(plan).risk}, shared "
-                            "by the other risks (they never read the risk; results.csv holds "
-                            "the run once)"}
+        **({"shared rows": f"one run per seed, under risk {figure_plan(plan).risk}, for the "
+                           "fixed alphas (they never read the risk) and, under modeled latency, "
+                           "for cap only with the oracles (it reads only when answers arrive, "
+                           "and they answer every query); results.csv holds the run once"}
            if n_shared else {}),
         "params": f"params.yaml (sha {runner.params_sha(plan.params)})",
         "rows in this report": f"{len(rows)} of {n_planned} planned ({n_shared} shared)",

@@ -18,6 +18,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="a folder made with another seed, scored into the model card")
     parser.add_argument("--paper-pairs", action="store_true",
                         help="also score the paper's 8 (scenario, env) pairs into the card")
+    parser.add_argument("--kind-probe", action="store_true",
+                        help="also score each kind at the same places into the card "
+                             "(training.train.kind_probe)")
     parser.add_argument("--threads", type=positive_int, default=2, help="torch threads (default 2)")
 
 
@@ -27,7 +30,7 @@ def run(args) -> int:
     try:
         summary = train(args.data, args.out, epochs=args.epochs, seed=args.seed,
                         heldout_dir=args.heldout, paper_pairs=args.paper_pairs,
-                        threads=args.threads)
+                        probe_kinds=args.kind_probe, threads=args.threads)
     except (ValueError, FileNotFoundError) as e:
         return _error(str(e))
     for name, m in summary["metrics"].items():

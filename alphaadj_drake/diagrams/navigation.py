@@ -126,7 +126,8 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
                              seed: int = 0, record_frames: bool = False,
                              with_scene: Optional[bool] = None, meshcat=None,
                              executor: Optional[cf.Executor] = None,
-                             appearance: str = "kind") -> NavigationHandles:
+                             appearance: str = "kind",
+                             environment_proximity: bool = True) -> NavigationHandles:
     """The station (robot, obstacles, scene, camera) and the controller, wired, plus the
     monitor and a VectorLogSink of every signal.
 
@@ -136,6 +137,8 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
     with ``scenario.randomized(seed)`` if wanted). ``executor`` runs the risk backend's
     calls; the caller owns it (see AsyncRiskEstimator). ``appearance`` is 'kind' (each
     obstacle kind its own look) or 'uniform' (every obstacle the same plain cylinder).
+    ``environment_proximity=False`` registers no proximity geometry for the environment's
+    parts (nothing in the diagram queries it; run_rollout passes False).
     """
     params = (params or AlphaAdjParams()).validate()
     env = env or scenario.env
@@ -152,7 +155,8 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
     camera = params.camera.resolved(risk_model.image_size) if needs_image else None
     station = b.AddSystem(NavigationStation(scenario, params, env=env, camera=camera,
                                             with_scene=bool(with_scene), meshcat=meshcat,
-                                            appearance=appearance))
+                                            appearance=appearance,
+                                            environment_proximity=environment_proximity))
     log_capacity = scenario.max_steps // params.query.every_n_steps + 2
     privileged = None
     if getattr(risk_model, "needs_privileged", False):

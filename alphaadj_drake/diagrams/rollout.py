@@ -239,7 +239,7 @@ def run_rollout(config: RolloutConfig, *, risk_model: Optional[RiskModel] = None
         handles = build_navigation_diagram(
             scenario, config.method, risk_model, params, env=config.env, seed=config.seed,
             record_frames=config.record_frames, meshcat=meshcat, executor=pool,
-            appearance=config.appearance)
+            appearance=config.appearance, environment_proximity=False)
         return _simulate(config, params, scenario, handles,
                          config.risk if own_model else risk_model.name)
     finally:

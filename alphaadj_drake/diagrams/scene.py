@@ -154,15 +154,16 @@ def _environment_visuals(env: str, draw_all: bool, eye: tuple | None,
     return _EnvironmentVisuals(tuple(parts), color_meshes, mesh)
 
 
-def _register_environment(scene_graph, source_id, visuals: _EnvironmentVisuals) -> list[GeometryId]:
+def _register_environment(scene_graph, source_id, visuals: _EnvironmentVisuals, *,
+                          proximity: bool = True) -> list[GeometryId]:
     """Register the environment; returns the ids of the floor-level parts.
 
-    Each part gets its own primitive for proximity. For drawing, the parts of one colour form
+    With ``proximity``, each part gets its own primitive for proximity. For drawing, the parts of one colour form
     one mesh (illustration), and the camera gets them all as one mesh (perception), culled to
     what an eye in the camera's box can see when given: 1 draw call instead of ~35.
     """
     floor_ids = []
-    for part in visuals.parts:
+    for part in visuals.parts if proximity else ():
         instance = _instance(part.name, part.shape, part.X_WG, part.rgba, ENVIRONMENT_LABEL,
                              visual=False)
         gid = _register(scene_graph, source_id, None, instance)
@@ -238,7 +239,8 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
               camera: CameraParams | None, meshcat=None,
               scene_graph: SceneGraph | None = None,
               source_name: str = "alphaadj_scene",
-              cull_hidden_faces: bool = True, appearance: str = "kind") -> SceneHandles:
+              cull_hidden_faces: bool = True, appearance: str = "kind",
+              environment_proximity: bool = True) -> SceneHandles:
     """Register the robot, the scenario's obstacles and ``env`` with SceneGraph.
 
     The caller connects ``handles.pose_source``'s ``robot_state`` and ``obstacle_states`` inputs.
@@ -246,6 +248,9 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
     (the same image, cheaper); False keeps them all. ``appearance`` (APPEARANCES): "kind" draws
     each obstacle as its kind; "uniform" draws every one as the same plain cylinder (the
     proximity geometry, ``obstacle_geometry_ids``, is the footprint cylinder either way).
+    ``environment_proximity=False`` gives the environment's parts no proximity geometry (the
+    robot and the obstacles keep theirs): a rollout queries none, and in the warehouse the
+    ~490 primitives cost ~0.14 s of build and initialisation per diagram.
     """
     # Looking up, the camera's headlight lights the ceiling: draw every part.
     draw_all = camera is not None and camera.pitch_down_deg < 0.0
@@ -277,7 +282,7 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
     eye = _eye_box(env, camera) if cull_hidden_faces else None
     eye_key = None if eye is None else tuple(tuple(float(v) for v in corner) for corner in eye)
     floor_ids = _register_environment(scene_graph, source_id, _environment_visuals(
-        env, draw_all, eye_key, camera is not None))
+        env, draw_all, eye_key, camera is not None), proximity=environment_proximity)
     # Bodies resting on the floor touch it: keep floor and paint out of collision queries.
     movers = robot_ids + [obstacle_ids[j] for j, _ in moving_frames]
     scene_graph.collision_filter_manager().Apply(

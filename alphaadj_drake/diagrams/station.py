@@ -35,12 +35,13 @@ class NavigationStation(Diagram):
     ``camera`` adds the egocentric RgbdSensor and the ``image`` port; ``with_scene`` (or a
     ``meshcat``) adds the scene without a camera. ``scene`` is then the SceneHandles.
     ``appearance='uniform'`` draws every obstacle as the same plain cylinder (an attribution
-    variant: the kinds' looks are then no cue).
+    variant: the kinds' looks are then no cue). ``environment_proximity=False`` leaves the
+    environment's parts out of SceneGraph's proximity queries (see add_scene).
     """
 
     def __init__(self, scenario: Scenario, params: AlphaAdjParams, *, env: Optional[str] = None,
                  camera: Optional[CameraParams] = None, with_scene: bool = False, meshcat=None,
-                 appearance: str = "kind"):
+                 appearance: str = "kind", environment_proximity: bool = True):
         super().__init__()
         env = env or scenario.env
         b = DiagramBuilder()
@@ -62,7 +63,8 @@ class NavigationStation(Diagram):
         if camera is not None or with_scene or meshcat is not None:
             from alphaadj_drake.diagrams.scene import add_scene
             self.scene = add_scene(b, scenario, env, robot_radius=params.robot.radius,
-                                   camera=camera, meshcat=meshcat, appearance=appearance)
+                                   camera=camera, meshcat=meshcat, appearance=appearance,
+                                   environment_proximity=environment_proximity)
             b.Connect(state, self.scene.pose_source.GetInputPort("robot_state"))
             b.Connect(obstacle_states, self.scene.pose_source.GetInputPort("obstacle_states"))
             if self.scene.camera is not None:

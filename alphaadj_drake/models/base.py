@@ -97,6 +97,11 @@ class RiskModel(abc.ABC):
     # True for ground-truth backends (the oracles): only they get the obstacles' true states
     # in RiskQuery (obstacle_centers, obstacle_velocities, obstacle_radii).
     needs_ground_truth: bool = False
+    # True when estimate() gives a valid risk for every query the estimator builds (the oracles:
+    # closed-form functions of the ground truth it always fills in). Under modeled latency a
+    # method that reads only when answers arrive (cap_only) then runs the same with this
+    # backend as with any other that answered every query.
+    answers_every_query: bool = False
 
     @abc.abstractmethod
     def estimate(self, query: RiskQuery) -> RiskResult:

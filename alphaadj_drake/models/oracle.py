@@ -91,6 +91,7 @@ class OracleRiskModel(RiskModel):
     needs_image = False
     needs_ground_truth = True
     runs_inline = True
+    answers_every_query = True
 
     def estimate(self, query: RiskQuery) -> RiskResult:
         if query.robot_pose is None or query.obstacle_centers is None:
@@ -153,6 +154,7 @@ class PredictiveOracleRiskModel(RiskModel):
     needs_image = False
     needs_privileged = True
     runs_inline = True
+    answers_every_query = True
 
     def estimate(self, query: RiskQuery) -> RiskResult:
         if query.robot_pose is None or query.privileged is None:

@@ -56,6 +56,18 @@ def make_risk_model(spec: str, **options) -> RiskModel:
     raise ValueError(f"unknown risk backend {spec!r}: use one of {RISK_SPEC_HELP}")
 
 
+def answers_every_query(spec: str) -> bool:
+    """Whether the backend of ``spec`` answers every query validly by construction
+    (RiskModel.answers_every_query), known without building it: only the oracles do."""
+    if spec == "oracle_geometric":
+        from alphaadj_drake.models.oracle import GeometricOracleRiskModel
+        return GeometricOracleRiskModel.answers_every_query
+    if spec in ("oracle", "oracle_predictive"):
+        from alphaadj_drake.models.oracle import PredictiveOracleRiskModel
+        return PredictiveOracleRiskModel.answers_every_query
+    return False
+
+
 @functools.cache
 def shared_risk_model(spec: str) -> RiskModel:
     """One backend per spec in this process, for batch workers that reuse it across rollouts

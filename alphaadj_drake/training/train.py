@@ -115,9 +115,11 @@ def split_by_scene(scene: np.ndarray, val_fraction: float, seed: int):
 
 def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: int = 128,
           lr: float = 3e-3, weight_decay: float = 1e-4, val_fraction: float = 0.15,
-          heldout_dir=None, paper_pairs: bool = False, threads: int = 2,
-          log: Callable[[str], None] = print) -> dict:
+          heldout_dir=None, paper_pairs: bool = False, probe_kinds: bool = False,
+          threads: int = 2, log: Callable[[str], None] = print) -> dict:
     """Train on ``data_dir``; write ``out_file`` (.safetensors), a model card (.md) and a .json.
+    ``paper_pairs`` and ``probe_kinds`` also score the paper's pairs and the kind probe
+    (kind_probe: ~42 frames rendered) into the card.
 
     Returns the summary (history, metrics, files) that also goes into the card.
     """
@@ -225,7 +227,8 @@ def train(data_dir, out_file, *, epochs: int = 30, seed: int = 0, batch_size: in
         summary["metrics"]["held-out seed"] = held_m
     if paper_pairs:
         summary["paper_pairs"] = evaluate_paper_pairs(out_file)
-    summary["kind_probe"] = kind_probe(out_file)
+    if probe_kinds:
+        summary["kind_probe"] = kind_probe(out_file)
     summary["weights_bytes"] = os.path.getsize(out_file)
     summary["latency_ms_1_thread"] = measure_latency(out_file, size=emb.EmbeddedRiskModel.image_size)
     summary["latency_ms_1_thread_320x240"] = measure_latency(out_file)
@@ -488,7 +491,8 @@ def write_model_card(out_file: Path, summary: dict) -> None:
         f"alphaadj train-risk --data data/train --out {out_file.name} --epochs {tr['epochs']} "
         f"--seed {tr['seed']} --threads {tr['threads']}"
         + (" --heldout data/heldout" if "heldout_data" in summary else "")
-        + (" --paper-pairs" if "paper_pairs" in summary else ""),
+        + (" --paper-pairs" if "paper_pairs" in summary else "")
+        + (" --kind-probe" if "kind_probe" in summary else ""),
         f"alphaadj eval-risk --weights {out_file.name}"
         + (" --data data/heldout" if "heldout_data" in summary else ""),
         "```",
