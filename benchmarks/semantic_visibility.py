@@ -4,11 +4,16 @@ the predictive oracle say then.
 
     python3 benchmarks/semantic_visibility.py [--seeds 10] [--envs toy,warehouse] [--jobs 2]
 
-For each (scene, env, seed) it runs AlphaAdj with the embedded model and with the oracle
-(modeled latency, the defaults) and prints, over the seeds: the share of runs in which the
-obstacle that fires is inside the camera's horizontal field of view at its trigger (any part
-of its footprint circle), the seconds since it was last in view, and the fresh risk each
-backend holds at the trigger and its largest fresh risk over the 3 s before it.
+For each (scene with a !Triggered obstacle, env, seed) it runs AlphaAdj with the embedded model
+and with the oracle (modeled latency, the defaults) and prints, over the seeds: in how many runs
+the obstacle that fires is inside the camera's horizontal field of view at its trigger, the
+seconds since it was last in view, and the fresh risk each backend holds at the trigger and its
+largest fresh risk over the 3 s before it (medians, with the number of runs behind each).
+
+"In view" is a plan-view test: some part of the obstacle's footprint circle lies within the
+horizontal wedge of a level camera (75 degrees for 96x72 frames at a 60-degree vertical field).
+The real camera pitches 8 degrees down, which widens the wedge to about +-40 degrees at the
+bottom corners and narrows it to +-36 at the top; occlusion and range are not modelled.
 """
 
 from __future__ import annotations
@@ -16,7 +21,6 @@ from __future__ import annotations
 import argparse
 import math
 from collections import defaultdict
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -88,34 +92,48 @@ def main() -> None:
     args = ap.parse_args()
     if args.seeds < 1 or args.jobs < 1:
         ap.error("--seeds and --jobs must be >= 1")
-    from alphaadj_drake.scenarios.schema import ENVIRONMENTS, SEMANTIC_SCENARIOS
+    from alphaadj_drake.experiments.pool import map_unordered
+    from alphaadj_drake.scenarios.schema import (
+        ENVIRONMENTS,
+        SEMANTIC_SCENARIOS,
+        Triggered,
+        load_scenario,
+    )
 
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
     if not envs or any(e not in ENVIRONMENTS for e in envs):
         ap.error(f"--envs must name some of {', '.join(ENVIRONMENTS)}, got {args.envs!r}")
-    tasks = [(s, e, r, seed) for s in SEMANTIC_SCENARIOS for e in envs
+    scenes = [s for s in SEMANTIC_SCENARIOS
+              if any(isinstance(ob.motion, Triggered) for ob in load_scenario(s).obstacles)]
+    tasks = [(s, e, r, seed) for s in scenes for e in envs
              for r in ("embedded", "oracle") for seed in range(args.seeds)]
     cells = defaultdict(list)
-    with ProcessPoolExecutor(args.jobs) as pool:
-        for rows in pool.map(_run, tasks, chunksize=2):
-            for scene, env, risk, row in rows:
-                cells[(scene, env, risk)].append(row)
+    for task, rows, error in map_unordered(_run, tasks, jobs=args.jobs):
+        if error is not None:
+            raise SystemExit(f"{task}: {error}")
+        for scene, env, risk, row in rows:
+            cells[(scene, env, risk)].append(row)
     print(f"{args.seeds} seeds per row; risks are the fresh estimate held at the trigger step "
-          f"and the largest over the {LOOKBACK_S:g} s before it")
-    print(f"{'scene':18s} {'env':9s} {'risk':8s} fired  in view  since seen (s)  "
-          f"r at trigger  r max before  x at trigger")
-    for (scene, env, risk), rows in cells.items():
+          f"and the largest over the {LOOKBACK_S:g} s before it; (n) = runs behind a median")
+    print(f"{'scene':18s} {'env':9s} {'risk':8s} fired  in view  since seen s (n)  "
+          f"r at trigger (n)  r max before (n)  x at trigger")
+    for (scene, env, risk), rows in sorted(cells.items()):
         fired = [r for r in rows if r is not None]
         if not fired:
             print(f"{scene:18s} {env:9s} {risk:8s} 0/{len(rows)}")
             continue
         since = [r["since_seen_s"] for r in fired if r["since_seen_s"] is not None]
+        at = [r["risk_at_trigger"] for r in fired if math.isfinite(r["risk_at_trigger"])]
+        before = [r["risk_max_before"] for r in fired if math.isfinite(r["risk_max_before"])]
         print(f"{scene:18s} {env:9s} {risk:8s} {len(fired)}/{len(rows):<3d} "
               f"{sum(r['in_view'] for r in fired):>3d}/{len(fired):<4d} "
-              f"{np.median(since) if since else math.nan:>14.2f}  "
-              f"{np.nanmedian([r['risk_at_trigger'] for r in fired]):>12.2f}  "
-              f"{np.nanmedian([r['risk_max_before'] for r in fired]):>12.2f}  "
+              f"{_median(since):>9.2f} ({len(since)})  {_median(at):>10.2f} ({len(at)})  "
+              f"{_median(before):>10.2f} ({len(before)})  "
               f"{np.median([r['x_at_trigger'] for r in fired]):>12.2f}")
+
+
+def _median(values) -> float:
+    return float(np.median(values)) if len(values) else math.nan
 
 
 if __name__ == "__main__":

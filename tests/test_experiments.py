@@ -315,7 +315,8 @@ def test_fixed_alphas_and_cap_only_run_once_and_share_their_row_across_risks(tmp
     assert sorted(k[3] for k in ran if k[2] == "fixed_min") == ["oracle"]
     assert sorted(k[3] for k in ran if k[2] == "cap_only") == ["oracle"]
     assert sorted(k[3] for k in ran if k[2] == "alphaadj") == ["oracle", "oracle_geometric"]
-    rows, _ = reproduce_cli.plan_rows(plan)
+    rows, _, shared_jobs = reproduce_cli.plan_rows(plan)
+    assert sorted(j.method for j in shared_jobs) == ["cap_only", "fixed_min"]
     skip = {"risk", "risk_backend", "params_sha", "error"}
     for method in ("fixed_min", "cap_only"):
         shared = {r["risk"]: r for r in rows if r["method"] == method}
@@ -327,7 +328,9 @@ def test_fixed_alphas_and_cap_only_run_once_and_share_their_row_across_risks(tmp
             if c not in skip:
                 assert runner._parse(c, runner._format(own[c])) == shared["oracle_geometric"][c], \
                     (method, c)
-    assert "for the fixed alphas" in (tmp_path / "report.md").read_text()
+    report_md = (tmp_path / "report.md").read_text()
+    assert "1 of the fixed alphas" in report_md
+    assert "1 of cap only under modeled latency" in report_md
     # Had the stand-in missed an answer, it would no longer stand for the other oracle's run.
     path = tmp_path / "results.csv"
     with path.open(newline="") as f:
@@ -341,8 +344,30 @@ def test_fixed_alphas_and_cap_only_run_once_and_share_their_row_across_risks(tmp
         writer.writerows(raw)
     assert [t.job.key() for t in reproduce_cli.unshared_tasks(plan)] == [
         ("toy", "frontal", "cap_only", "oracle_geometric", "modeled", 0)]
-    rows, _ = reproduce_cli.plan_rows(plan)
+    rows, _, _ = reproduce_cli.plan_rows(plan)
     assert [r["risk"] for r in rows if r["method"] == "cap_only"] == ["oracle"]
+    # Rerun, the command runs that job itself (its second batch) and reports it as its own.
+    assert reproduce_cli.main(argv) == 0
+    rows, _, shared_jobs = reproduce_cli.plan_rows(plan)
+    assert sorted(r["risk"] for r in rows if r["method"] == "cap_only") == [
+        "oracle", "oracle_geometric"]
+    assert [j.method for j in shared_jobs] == ["fixed_min"]
+    assert "1 of the fixed alphas" in (tmp_path / "report.md").read_text()
+    assert "cap only under" not in (tmp_path / "report.md").read_text()
+
+
+def test_cap_only_under_the_embedded_model_equals_cap_only_under_the_oracle():
+    """What the sharing relies on: cap only reads no risk value, so with modeled latency its
+    run under the embedded model (which answered every query) is the oracle's, row for row."""
+    params = runner.AlphaAdjParams()
+    own = {risk: runner.run_task(runner.Task(runner.Job("toy", "person_steps_out", "cap_only",
+                                                        risk, "modeled", 3)), params, None)
+           for risk in ("embedded", "oracle")}
+    assert own["embedded"]["vlm_invalid"] == 0 and own["embedded"]["vlm_valid"] > 10
+    skip = {"risk", "risk_backend", "params_sha", "error"}
+    for c in runner.DETERMINISTIC_COLUMNS:
+        if c not in skip:
+            assert own["embedded"][c] == own["oracle"][c], c
 
 
 def test_cap_only_is_shared_only_with_backends_that_answer_every_query(tmp_path):
@@ -352,10 +377,10 @@ def test_cap_only_is_shared_only_with_backends_that_answer_every_query(tmp_path)
         ["--risk", "oracle,embedded,http://127.0.0.1:9/v1", "--latency", "modeled,wall",
          "--envs", "toy", "--scenarios", "frontal", "--methods", "cap_only", "--runs", "1",
          "--sweep-alphas", "none", "--out", str(tmp_path)]))
-    figure_risk = reproduce_cli.figure_plan(plan).risk
+    assert reproduce_cli.figure_plan(plan).risk == "embedded"
     shared = {(j.risk, j.latency) for j in reproduce_cli.planned_jobs(plan)
               if reproduce_cli.shared_job(plan, j) is not None}
-    assert shared == ({("oracle", "modeled")} if figure_risk != "oracle" else set())
+    assert shared == {("oracle", "modeled")}
     job = runner.Job("toy", "frontal", "cap_only", "oracle", "modeled", 0)
     answered = {"vlm_requests": 41, "vlm_valid": 40, "vlm_invalid": 0, "error": None}
     assert reproduce_cli.shared_row_stands(job, answered)

@@ -302,7 +302,7 @@ def test_environment_meshes_are_built_once_and_the_frame_is_unchanged(renderers)
 
 def test_a_rollout_scene_leaves_the_environment_out_of_proximity(monkeypatch):
     """environment_proximity=False registers no proximity geometry for the environment's parts
-    (the robot's and the obstacles' stay), and run_rollout builds its scene so."""
+    (the robot's and the obstacles' stay), and run_rollout asks for that when it builds a scene."""
     import alphaadj_drake.diagrams.rollout as rollout
 
     scenario = load_scenario("frontal")
@@ -316,14 +316,18 @@ def test_a_rollout_scene_leaves_the_environment_out_of_proximity(monkeypatch):
     bodies = 1 + len(scenario.obstacles)
     assert proximity_count(environment_proximity=False) == bodies
     assert proximity_count() > bodies + 100   # the warehouse's shelves, walls and floor
-    seen = {}
+    built = {}
     build = rollout.build_navigation_diagram
 
     def spy(*args, **kw):
-        seen.update(kw)
-        return build(*args, **kw)
+        handles = build(*args, **kw)
+        built["scene_graph"] = handles.station.scene.scene_graph
+        handles.close()
+        raise StopIteration   # the diagram is what this test reads: skip the simulation
 
     monkeypatch.setattr(rollout, "build_navigation_diagram", spy)
-    rollout.run_rollout(rollout.RolloutConfig(scenario=scenario, env="warehouse",
-                                              method="fixed_min", seed=0))
-    assert seen["environment_proximity"] is False
+    with pytest.raises(StopIteration):   # the embedded model reads images: a scene is built
+        rollout.run_rollout(rollout.RolloutConfig(scenario=scenario, env="warehouse",
+                                                  method="alphaadj", risk="embedded", seed=0))
+    assert built["scene_graph"].model_inspector().NumGeometriesWithRole(
+        Role.kProximity) == bodies

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses as dc
-import math
 import os
 import sys
 import time
@@ -357,10 +356,9 @@ def shared_job(plan: Plan, job: runner.Job) -> Optional[runner.Job]:
     # A stand-in simulator (--rollout) may read the risk whatever the method.
     if job.risk == risk or plan.rollout != runner.DEFAULT_ROLLOUT:
         return None
-    if not method_queries_risk(job.method, plan.params):
-        return dc.replace(job, risk=risk)
-    if job.method == CAP_ONLY and job.latency.startswith("modeled") \
-            and answers_every_query(job.risk):
+    if not method_queries_risk(job.method, plan.params) or (
+            job.method == CAP_ONLY and job.latency.startswith("modeled")
+            and answers_every_query(job.risk)):
         return dc.replace(job, risk=risk)
     return None
 
@@ -371,14 +369,7 @@ def shared_row_stands(job: runner.Job, row: dict) -> bool:
     (a query still in flight at the end is no answer, for any backend)."""
     if job.method != CAP_ONLY:
         return True
-    return not row.get("error") and _count(row.get("vlm_invalid")) == 0
-
-
-def _count(value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
+    return not row.get("error") and row.get("vlm_invalid") == 0
 
 
 def unshared_tasks(plan: Plan) -> list[runner.Task]:
@@ -386,11 +377,11 @@ def unshared_tasks(plan: Plan) -> list[runner.Task]:
     rows = runner.latest_rows(runner.read_results(plan.out / runner.RESULTS_FILE),
                               runner.params_sha(plan.params))
     out = []
-    for job in planned_jobs(plan):
-        source = shared_job(plan, job)
+    for task in _planned_tasks(plan):
+        source = shared_job(plan, task.job)
         if source is not None and source.key() in rows \
-                and not shared_row_stands(job, rows[source.key()]):
-            out.append(runner.Task(job))
+                and not shared_row_stands(task.job, rows[source.key()]):
+            out.append(task)
     return out
 
 
@@ -411,24 +402,36 @@ def figure_plan(plan: Plan) -> figures.FigurePlan:
                               frames_job=frames_job(plan))
 
 
-def plan_rows(plan: Plan, jobs: Optional[list] = None) -> tuple[list[dict], int]:
+def plan_rows(plan: Plan, jobs: Optional[list] = None) -> tuple[list[dict], int, list]:
     """The rows of ``jobs`` (default planned_jobs(plan); the latest per job, current params
-    only; a shared job's row is its stand-in's, under its own risk), and how many rows of
-    results.csv were made with other parameters."""
+    only; a shared job's row is its stand-in's, under its own risk), how many rows of
+    results.csv were made with other parameters, and the jobs whose row is a stand-in's."""
     all_rows = runner.read_results(plan.out / runner.RESULTS_FILE)
     sha = runner.params_sha(plan.params)
     rows = runner.latest_rows(all_rows, sha)
     stale = sum(1 for r in all_rows if r.get("params_sha") != sha)
-    out = []
+    out, shared = [], []
     for job in planned_jobs(plan) if jobs is None else jobs:
         source = shared_job(plan, job)
         if source is not None and source.key() in rows \
                 and shared_row_stands(job, rows[source.key()]):
             # A shared row says which backend it stands for, as a row of its own would.
             out.append({**rows[source.key()], "risk": job.risk, "risk_backend": job.risk})
+            shared.append(job)
         elif job.key() in rows:   # its own run (e.g. an older results.csv)
             out.append(rows[job.key()])
-    return out, stale
+    return out, stale, shared
+
+
+def shared_rows_text(plan: Plan, shared: list) -> str:
+    """report.md's line on the rows that are another risk's run (plan_rows' ``shared``)."""
+    fixed = sum(1 for j in shared if j.method != CAP_ONLY)
+    cap_only = len(shared) - fixed
+    parts = ([f"{fixed} of the fixed alphas (they never read the risk)"] if fixed else []) + (
+        [f"{cap_only} of cap only under modeled latency, for the oracles (it reads only when "
+         "answers arrive, and they answer every query)"] if cap_only else [])
+    return (f"{' and '.join(parts)}: each is the run under risk {figure_plan(plan).risk} with "
+            "the same seed, held once in results.csv")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -473,13 +476,12 @@ def run(args: argparse.Namespace) -> int:
                   "resume", file=sys.stderr)
             return 130
     jobs = planned_jobs(plan)
-    rows, other_params = plan_rows(plan, jobs)
+    rows, other_params, shared = plan_rows(plan, jobs)
     if other_params:
         print(f"note: {other_params} rows of {plan.out / runner.RESULTS_FILE} were made with "
               "other parameters and are ignored (their jobs rerun unless --report-only)",
               file=sys.stderr)
     n_planned = len(jobs)
-    n_shared = n_planned - len(tasks)
     settings = {
         "runs per setup": f"{plan.runs} (seeds {plan.seed}..{plan.seed + plan.runs - 1})",
         "environments": ", ".join(plan.envs), "scenarios": ", ".join(plan.scenarios),
@@ -488,13 +490,9 @@ def run(args: argparse.Namespace) -> int:
            if plan.attribution_risks else {}),
         "sweep": (f"fixed α {', '.join(f'{a:g}' for a in plan.sweep_alphas)}, "
                   f"{plan.sweep_runs} runs each" if plan.has_sweep else "not run"),
-        **({"shared rows": f"one run per seed, under risk {figure_plan(plan).risk}, for the "
-                           "fixed alphas (they never read the risk) and, under modeled latency, "
-                           "for cap only with the oracles (it reads only when answers arrive, "
-                           "and they answer every query); results.csv holds the run once"}
-           if n_shared else {}),
+        **({"shared rows": shared_rows_text(plan, shared)} if shared else {}),
         "params": f"params.yaml (sha {runner.params_sha(plan.params)})",
-        "rows in this report": f"{len(rows)} of {n_planned} planned ({n_shared} shared)",
+        "rows in this report": f"{len(rows)} of {n_planned} planned ({len(shared)} shared)",
     }
     if other_params:
         settings["ignored"] = f"{other_params} rows made with other parameters"

@@ -158,9 +158,10 @@ def _register_environment(scene_graph, source_id, visuals: _EnvironmentVisuals, 
                           proximity: bool = True) -> list[GeometryId]:
     """Register the environment; returns the ids of the floor-level parts.
 
-    With ``proximity``, each part gets its own primitive for proximity. For drawing, the parts of one colour form
-    one mesh (illustration), and the camera gets them all as one mesh (perception), culled to
-    what an eye in the camera's box can see when given: 1 draw call instead of ~35.
+    With ``proximity``, each part gets its own primitive for proximity. For drawing, the parts
+    of one colour form one mesh (illustration), and the camera gets them all as one mesh
+    (perception), culled to what an eye in the camera's box can see when given: 1 draw call
+    instead of ~35.
     """
     floor_ids = []
     for part in visuals.parts if proximity else ():

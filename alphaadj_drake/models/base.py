@@ -100,7 +100,8 @@ class RiskModel(abc.ABC):
     # True when estimate() gives a valid risk for every query the estimator builds (the oracles:
     # closed-form functions of the ground truth it always fills in). Under modeled latency a
     # method that reads only when answers arrive (cap_only) then runs the same with this
-    # backend as with any other that answered every query.
+    # backend as with any other that answered every query. reproduce reads it through
+    # registry.answers_every_query(spec), which knows the spec of each backend that sets it.
     answers_every_query: bool = False
 
     @abc.abstractmethod
