@@ -124,8 +124,12 @@ class RiskMapParams:
     alpha_min: float = 0.45
     alpha_max: float = 10.0
     gamma: float = 4.0
+    # Risk memory (systems/risk_memory.py): r = the largest risk of the answers received in the
+    # last hold_s seconds. 0: the paper's zero-order hold of the latest answer.
+    hold_s: float = 0.0
 
     def validate(self) -> None:
+        require_finite("risk_map", "hold_s", self.hold_s, low=0.0, high=60.0)
         require_finite("risk_map", "alpha_min", self.alpha_min, low=0.0, low_open=True)
         require_finite("risk_map", "alpha_max", self.alpha_max, low=0.0, low_open=True)
         require_finite("risk_map", "gamma", self.gamma, low=0.0, low_open=True)

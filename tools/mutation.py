@@ -64,6 +64,7 @@ MODULES: dict[str, tuple[str, ...]] = {
             "test_inline_backends_run_at_capture_only_with_modeled_latency[wall]",
             "test_wall_lag_monitor_measures_lateness_against_real_time")),
     "systems/navigation_monitor.py": ("tests/test_systems.py",),
+    "systems/risk_memory.py": ("tests/test_risk_memory.py",),
     "systems/scene_pose_source.py": ("tests/test_scene.py",),
     "systems/egocentric_camera.py": ("tests/test_camera.py",),
     "models/server.py": tuple(f"tests/test_server.py::{t}" for t in (  # the validation ones

@@ -46,6 +46,7 @@ from alphaadj_drake.systems.alpha_fusion import AlphaFusion
 from alphaadj_drake.systems.async_risk_estimator import DEFAULT_LOG_CAPACITY, AsyncRiskEstimator
 from alphaadj_drake.systems.cbf_qp_controller import CbfQpController
 from alphaadj_drake.systems.nominal_controller import NominalController
+from alphaadj_drake.systems.risk_memory import RiskMemory
 from alphaadj_drake.systems.risk_to_alpha import RiskToAlpha
 from alphaadj_drake.systems.safety_geometry import SafetyGeometry
 from alphaadj_drake.systems.unicycle_command import UnicycleCommand
@@ -115,7 +116,14 @@ class AlphaAdjController(Diagram):
 
         geometry, est, cap, fusion = self.geometry, self.estimator, self.cap, self.fusion
         b.Connect(geometry.GetOutputPort("h_min"), est.GetInputPort("h_min"))
-        b.Connect(est.GetOutputPort("risk"), self.risk_to_alpha.GetInputPort("risk"))
+        risk = est.GetOutputPort("risk")
+        self.risk_memory = None
+        if params.risk_map.hold_s > 0.0:
+            self.risk_memory = b.AddNamedSystem("risk_memory", RiskMemory(params.risk_map.hold_s))
+            b.Connect(risk, self.risk_memory.GetInputPort("risk"))
+            b.Connect(est.GetOutputPort("t_received"), self.risk_memory.GetInputPort("t_received"))
+            risk = self.risk_memory.GetOutputPort("risk_held")
+        b.Connect(risk, self.risk_to_alpha.GetInputPort("risk"))
         b.Connect(geometry.GetOutputPort("margin"), cap.GetInputPort("margin"))
         b.Connect(geometry.GetOutputPort("speed"), cap.GetInputPort("speed"))
         b.Connect(self.risk_to_alpha.GetOutputPort("alpha_vlm"), fusion.GetInputPort("alpha_vlm"))
