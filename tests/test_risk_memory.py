@@ -16,6 +16,7 @@ def test_held_risk_is_the_largest_recent_answer_and_never_below_the_latest():
     assert held_risk(times, risks, 2.6, 2.0, 0.1) == 0.2       # 0.9 came 2.1 s ago
     assert held_risk(times, risks, 2.6, 2.0, 0.7) == 0.7       # the latest counts always
     assert held_risk([], [], 1.0, 2.0, 0.3) == 0.3
+    assert held_risk([1.0], [0.9], 3.0, 2.0, 0.1) == 0.1       # exactly hold_s old: forgotten
     assert held_risk([0.5, 1.0], [math.nan, 0.4], 1.1, 2.0, 0.1) == 0.4   # NaN slots skipped
     assert math.isnan(held_risk(times, risks, 1.6, 2.0, math.nan))      # no answer yet
 
@@ -60,6 +61,25 @@ def test_the_memory_lives_in_the_context():
     np.testing.assert_array_equal(np.array(first), np.array(again))   # NaN equals NaN here
     state = context.get_discrete_state(0).get_value()
     assert 0.8 in state and 0.1 in state
+
+
+@pytest.mark.parametrize("every_steps", [1, 3, 7])
+def test_the_system_equals_the_pure_function_over_the_whole_history(every_steps):
+    """Answers at random risks every few steps (one per step fills every slot) for several
+    windows: the ring buffer forgets nothing the window still holds."""
+    rng = np.random.default_rng(every_steps)
+    hold_s = 0.25
+    answers = [(k * CONTROL_DT, float(rng.uniform())) for k in range(3, 200, every_steps)]
+    out, _ = _drive(RiskMemory(hold_s), answers, 200 * CONTROL_DT)
+    times = np.array([a[0] for a in answers])
+    risks = np.array([a[1] for a in answers])
+    for t, got in out:
+        known = times <= t + 1e-9
+        if not known.any():
+            assert math.isnan(got)
+            continue
+        expected = held_risk(times[known], risks[known], t, hold_s, risks[known][-1])
+        assert got == pytest.approx(expected, abs=0), t
 
 
 @pytest.mark.parametrize("hold_s", [0.0, -1.0, math.nan, math.inf])

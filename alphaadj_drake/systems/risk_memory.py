@@ -32,8 +32,9 @@ class RiskMemory(LeafSystem):
     """Inputs ``risk`` and ``t_received`` (the estimator's held answer and when it came) ->
     output ``risk_held``: held_risk over the answers of the last ``hold_s`` seconds.
 
-    The answers live in discrete state (one slot per control step of the window, oldest
-    overwritten), written by a periodic update every ``dt`` when ``t_received`` moves on.
+    The answers live in discrete state: a periodic update every ``dt`` writes the inputs into
+    a ring of one slot per control step of the window (an answer held over several steps takes
+    several slots; the oldest is overwritten).
     """
 
     def __init__(self, hold_s: float, dt: float = CONTROL_DT):
@@ -53,14 +54,11 @@ class RiskMemory(LeafSystem):
                                       self.time_ticket()})
 
     def _remember(self, context, discrete_state):
+        # Every step writes the held answer; n slots cover the window at one per step.
         x = context.get_discrete_state(self._answers).get_value()
         n, cursor = self._slots, int(x[-1])
-        t_in = float(self._t_received.Eval(context)[0])
-        last = x[(cursor - 1) % n]
-        if not math.isfinite(t_in) or t_in <= last:
-            return
         out = discrete_state.get_mutable_vector(self._answers)
-        out.SetAtIndex(cursor, t_in)
+        out.SetAtIndex(cursor, float(self._t_received.Eval(context)[0]))
         out.SetAtIndex(n + cursor, float(self._risk.Eval(context)[0]))
         out.SetAtIndex(2 * n, float((cursor + 1) % n))
 
