@@ -120,7 +120,7 @@ def test_the_controller_inserts_the_memory_only_when_asked():
     tr = run_rollout(RolloutConfig(scenario="person_steps_out", env="toy", method="alphaadj",
                                    risk="embedded", seed=0, params=params)).trajectory
     answers = {}
-    for t_r, r in zip(tr["t_received"], tr["risk"]):
+    for t_r, r in zip(tr["t_received"], tr["risk"], strict=True):
         if np.isfinite(t_r):
             answers[float(t_r)] = float(r)
     times, risks = np.array(list(answers)), np.array(list(answers.values()))
@@ -128,7 +128,7 @@ def test_the_controller_inserts_the_memory_only_when_asked():
     # Each logged step knows the answers up to its own t_received (the log is one update behind).
     expected = np.array([risk_to_alpha(held_risk(times[times <= t_r], risks[times <= t_r], t,
                                                  3.0, r), m.alpha_min, m.alpha_max, m.gamma)
-                         for t, t_r, r in zip(tr["t"], tr["t_received"], tr["risk"])])
+                         for t, t_r, r in zip(tr["t"], tr["t_received"], tr["risk"], strict=True)])
     np.testing.assert_allclose(tr["alpha_vlm"], expected, rtol=0, atol=1e-12)
     plain = np.array([risk_to_alpha(r, m.alpha_min, m.alpha_max, m.gamma) for r in tr["risk"]])
     assert np.mean(expected < plain - 1e-9) > 0.05   # the memory mattered on some steps
