@@ -1,10 +1,11 @@
 """The oracles: collision hazard from ground truth. NOT vision.
 
 Two labels. The *predictive* oracle (:func:`predictive_risk`, backend
-``oracle_predictive``) knows the future: how every obstacle will move over the
-next PREDICT_HORIZON_S seconds, !Triggered ones included, if the robot kept its
-nominal plan. Nothing in the controller's state holds that. The *geometric*
-oracle (:func:`geometric_risk`, backends ``oracle`` and ``oracle_geometric``)
+``oracle_predictive``, also the spec ``oracle``) knows the future: how every
+obstacle will move over the next PREDICT_HORIZON_S seconds, !Triggered ones
+included, if the robot kept its nominal plan. Nothing in the controller's state
+holds that. The *geometric* oracle (:func:`geometric_risk`, backend
+``oracle_geometric``; the classes OracleRiskModel and GeometricOracleRiskModel)
 is a function of the present geometry only, which the controller already holds.
 
 The predictive label, exactly. The plan: from its position p0 at capture time
