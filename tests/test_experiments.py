@@ -389,3 +389,11 @@ def test_cap_only_is_shared_only_with_backends_that_answer_every_query(tmp_path)
     assert not reproduce_cli.shared_row_stands(job, {**answered, "error": "boom"})
     fixed = dc.replace(job, method="fixed_min")
     assert reproduce_cli.shared_row_stands(fixed, {**answered, "vlm_invalid": 3})
+
+
+def test_batch_summaries_add_up():
+    a = runner.BatchSummary(total=3, skipped=1, ran=2, errors=0, wall_s=1.5, error_messages=[])
+    b = runner.BatchSummary(total=2, skipped=0, ran=2, errors=1, wall_s=0.5,
+                            error_messages=["boom"])
+    assert a.merged(b) == runner.BatchSummary(total=5, skipped=1, ran=4, errors=1, wall_s=2.0,
+                                              error_messages=["boom"])

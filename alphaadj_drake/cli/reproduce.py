@@ -458,16 +458,10 @@ def run(args: argparse.Namespace) -> int:
                                        progress=plan.progress, rollout=plan.rollout)
             unshared = unshared_tasks(plan)
             if unshared:
-                extra = runner.run_batch(unshared, plan.out, params=plan.params, jobs=plan.jobs,
-                                         executor=plan.executor, ray_address=plan.ray_address,
-                                         progress=plan.progress, rollout=plan.rollout)
-                summary = dc.replace(summary, total=summary.total + extra.total,
-                                     ran=summary.ran + extra.ran,
-                                     skipped=summary.skipped + extra.skipped,
-                                     errors=summary.errors + extra.errors,
-                                     wall_s=summary.wall_s + extra.wall_s,
-                                     error_messages=summary.error_messages
-                                     + extra.error_messages)
+                summary = summary.merged(runner.run_batch(
+                    unshared, plan.out, params=plan.params, jobs=plan.jobs,
+                    executor=plan.executor, ray_address=plan.ray_address,
+                    progress=plan.progress, rollout=plan.rollout))
         except ValueError as e:  # e.g. an old results.csv with other columns
             print(f"alphaadj reproduce: error: {e}", file=sys.stderr)
             return 2

@@ -186,11 +186,13 @@ def _register_environment(scene_graph, source_id, visuals: _EnvironmentVisuals, 
 
 
 def _eye_box(env: str, camera: CameraParams | None):
-    """(lo, hi) corners of where the camera can be: over the free floor, at its mount height."""
+    """(lo, hi) corners of where the camera can be: over the free floor, at its mount height
+    (tuples: the key of _environment_visuals' cache)."""
     if camera is None:
         return None
     (x0, x1), (y0, y1) = EYE_REGION[env]
-    return np.array([x0, y0, camera.mount_height]), np.array([x1, y1, camera.mount_height])
+    h = float(camera.mount_height)
+    return (float(x0), float(y0), h), (float(x1), float(y1), h)
 
 
 def robot_body_height(camera: CameraParams | None) -> float:
@@ -281,9 +283,8 @@ def add_scene(builder: DiagramBuilder, scenario: Scenario, env: str, *, robot_ra
                                                appearance))
 
     eye = _eye_box(env, camera) if cull_hidden_faces else None
-    eye_key = None if eye is None else tuple(tuple(float(v) for v in corner) for corner in eye)
     floor_ids = _register_environment(scene_graph, source_id, _environment_visuals(
-        env, draw_all, eye_key, camera is not None), proximity=environment_proximity)
+        env, draw_all, eye, camera is not None), proximity=environment_proximity)
     # Bodies resting on the floor touch it: keep floor and paint out of collision queries.
     movers = robot_ids + [obstacle_ids[j] for j, _ in moving_frames]
     scene_graph.collision_filter_manager().Apply(

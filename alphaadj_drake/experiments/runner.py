@@ -369,6 +369,11 @@ class BatchSummary:
     wall_s: float
     error_messages: list = dc.field(default_factory=list)
 
+    def merged(self, other: BatchSummary) -> BatchSummary:
+        """The two batches' counts, times and messages added up."""
+        return BatchSummary(**{f.name: getattr(self, f.name) + getattr(other, f.name)
+                               for f in dc.fields(self)})
+
 
 @contextlib.contextmanager
 def _exclusive(out_dir: Path):

@@ -101,7 +101,7 @@ class RiskModel(abc.ABC):
     # closed-form functions of the ground truth it always fills in). Under modeled latency a
     # method that reads only when answers arrive (cap_only) then runs the same with this
     # backend as with any other that answered every query. reproduce reads it through
-    # registry.answers_every_query(spec), which knows the spec of each backend that sets it.
+    # registry.answers_every_query(spec), for the specs the registry maps to an oracle.
     answers_every_query: bool = False
 
     @abc.abstractmethod

@@ -30,13 +30,9 @@ def make_risk_model(spec: str, **options) -> RiskModel:
             raise ValueError(f"risk {spec!r}: name one backend after 'blind:', e.g. "
                              "blind:embedded")
         return BlindRiskModel(make_risk_model(inner, **options))
-    if spec == "oracle_geometric":
-        from alphaadj_drake.models.oracle import GeometricOracleRiskModel
-        return GeometricOracleRiskModel()
-    # The oracle is the privileged, predictive label (what the embedded model is trained on).
-    if spec in ("oracle", "oracle_predictive"):
-        from alphaadj_drake.models.oracle import PredictiveOracleRiskModel
-        return PredictiveOracleRiskModel()
+    oracle = _oracle_class(spec)
+    if oracle is not None:
+        return oracle()
     if spec == "embedded" or spec.startswith("embedded:"):
         from alphaadj_drake.models.embedded import EmbeddedRiskModel
         path = spec.split(":", 1)[1] if ":" in spec else None
@@ -56,16 +52,20 @@ def make_risk_model(spec: str, **options) -> RiskModel:
     raise ValueError(f"unknown risk backend {spec!r}: use one of {RISK_SPEC_HELP}")
 
 
+def _oracle_class(spec: str):
+    """The oracle class a spec names, or None. The oracle is the privileged, predictive label
+    (what the embedded model is trained on)."""
+    from alphaadj_drake.models import oracle
+    return {"oracle": oracle.PredictiveOracleRiskModel,
+            "oracle_predictive": oracle.PredictiveOracleRiskModel,
+            "oracle_geometric": oracle.GeometricOracleRiskModel}.get(spec)
+
+
 def answers_every_query(spec: str) -> bool:
     """Whether the backend of ``spec`` answers every query validly by construction
     (RiskModel.answers_every_query), known without building it: only the oracles do."""
-    if spec == "oracle_geometric":
-        from alphaadj_drake.models.oracle import GeometricOracleRiskModel
-        return GeometricOracleRiskModel.answers_every_query
-    if spec in ("oracle", "oracle_predictive"):
-        from alphaadj_drake.models.oracle import PredictiveOracleRiskModel
-        return PredictiveOracleRiskModel.answers_every_query
-    return False
+    oracle = _oracle_class(spec)
+    return oracle is not None and oracle.answers_every_query
 
 
 @functools.cache
