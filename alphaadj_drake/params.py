@@ -89,18 +89,22 @@ UNICYCLE_MODES = ("heading", "reversible", "lookahead", "executable", "heading_s
 
 @dc.dataclass
 class UnicycleParams:
-    """u_safe -> (v, omega). ``mode`` is 'heading' (the paper's), 'reversible', 'lookahead',
-    'executable' (the look-ahead point with the wheel and acceleration limits in the QP, so the
-    command keeps the barrier) or 'heading_safe' (the paper's conversion, v clipped to what keeps
-    the barrier on the base's centre); see systems/unicycle_command.py and
-    systems/cbf_qp_controller.py."""
+    """u_safe -> (v, omega). ``mode`` is 'executable' (the default: the look-ahead point with
+    the wheel and acceleration limits in the QP, so the command keeps the barrier), 'heading'
+    (the paper's conversion, for the reproduction: ``--unicycle heading``), 'reversible',
+    'lookahead' or 'heading_safe' (the paper's conversion, v clipped to what keeps the barrier
+    on the base's centre); see systems/unicycle_command.py and systems/cbf_qp_controller.py,
+    and the README for what each gives."""
 
-    mode: str = "heading"
+    mode: str = "executable"
     heading_gain: float = 2.5       # 1/s, omega = k * heading error ('heading', 'reversible')
-    lookahead: float = 0.15         # m, look-ahead distance l ('lookahead', 'executable')
+    # m, look-ahead distance l ('lookahead', 'executable'). 0.10 < cbf.padding: with
+    # lookahead_in_padding the centre keeps padding - l = 0.05 m of clearance.
+    lookahead: float = 0.10
     # 'lookahead', 'executable': the look-ahead point's disc is R + max(padding, l), not
-    # R + padding + l: the padding absorbs l (the base still never touches).
-    lookahead_in_padding: bool = False
+    # R + padding + l: the padding absorbs l (the base keeps max(padding - l, 0) clearance),
+    # and passages need the same width as with the paper's conversion.
+    lookahead_in_padding: bool = True
     # m, the centre's clearance that 'heading_safe' keeps at the wheels (below cbf.padding, so
     # the QP's point barrier, not the speed filter, shapes the path).
     safe_margin: float = 0.05

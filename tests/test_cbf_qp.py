@@ -289,14 +289,27 @@ def test_executable_qp_matches_the_exact_solver_with_the_box_rows():
     assert compared >= 250 and fallbacks >= 15
 
 
-def executable_controller(radii):
+def executable_controller(radii, lookahead=LOOKAHEAD):
+    """The executable mode with the disc R + padding + l (the tests' numbers)."""
     params = AlphaAdjParams()
     params.unicycle.mode = "executable"
+    params.unicycle.lookahead = lookahead
+    params.unicycle.lookahead_in_padding = False
     return CbfQpController.from_params(radii, params), params
 
 
+def test_the_default_is_executable_with_the_padding_absorbing_a_shorter_look_ahead():
+    params = AlphaAdjParams()
+    u = params.unicycle
+    assert (u.mode, u.lookahead, u.lookahead_in_padding) == ("executable", 0.10, True)
+    assert u.lookahead < params.cbf.padding       # the centre keeps padding - l of clearance
+    assert CbfQpController.from_params([0.4], params).HasInputPort("velocity")
+
+
 def test_only_the_executable_mode_reads_the_velocity():
-    heading = CbfQpController.from_params([0.4], AlphaAdjParams())
+    params = AlphaAdjParams()
+    params.unicycle.mode = "heading"
+    heading = CbfQpController.from_params([0.4], params)
     assert not heading.HasInputPort("velocity")
     assert executable_controller([0.4])[0].HasInputPort("velocity")
     with pytest.raises(ValueError, match="lookahead"):
@@ -358,15 +371,16 @@ def test_executable_barrier_guards_the_look_ahead_point_and_brakes_within_the_bo
     # radius grown by l, 2 (p_l - c) . u >= -alpha h, i.e. u_x <= alpha h / (2 d). With
     # alpha = 6 that bound is within one step's braking; with alpha = 1 it is not, and the
     # relaxed program brakes as hard as the box allows, the box kept hard.
-    sys, params = executable_controller([0.4])
+    ahead = 0.15
+    sys, params = executable_controller([0.4], ahead)
     ctx = sys.CreateDefaultContext()
     sys.GetInputPort("robot_state").FixValue(ctx, [0.0, 0.0, 0.0])
     sys.GetInputPort("velocity").FixValue(ctx, [0.3, 0.0])
     sys.GetInputPort("obstacle_states").FixValue(ctx, pack_obstacle_states([[1.2, 0.0]],
                                                                            [[0.0, 0.0]]))
     sys.GetInputPort("u_nom").FixValue(ctx, [0.5, 0.0])
-    radius = 0.4 + params.robot.radius + params.cbf.padding + LOOKAHEAD
-    d = 1.2 - LOOKAHEAD
+    radius = 0.4 + params.robot.radius + params.cbf.padding + ahead
+    d = 1.2 - ahead
     braked = 0.3 - params.robot.accel_max / 60
     for alpha, status, u_x in [(6.0, QpStatus.SOLVED, 6.0 * (d * d - radius**2) / (2 * d)),
                                (1.0, QpStatus.FALLBACK_ESCAPE, braked)]:
@@ -401,6 +415,7 @@ def test_lookahead_in_padding_makes_the_disc_the_larger_of_padding_and_lookahead
     params = AlphaAdjParams()
     params.unicycle.mode = "executable"
     params.unicycle.lookahead = lookahead
+    params.unicycle.lookahead_in_padding = False
     pad = params.cbf.padding
     assert _pushes_back(params, pad + lookahead - 0.01)          # R + padding + l
     assert not _pushes_back(params, pad + lookahead + 0.01)

@@ -122,13 +122,10 @@ def test_peak_speed_of_each_motion():
     assert max(ob.motion.peak_speed() for ob in frontal) == pytest.approx(0.35)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "finding: random layouts collide (session 7, 1000 layouts of all families and starts, "
-    "AlphaAdj + embedded: 12.8% in heading mode, 6.2% of the 645 whose movers never outpace "
-    "v_max; 7.4% and 1.6% with unicycle.mode heading_safe): movers faster than v_max, the "
-    "heading conversion driving in while it turns, pinches. Seeds and analysis: README, "
-    "benchmarks/monte_carlo.py"))
 def test_no_layout_collides(batch):
+    """The 50 scatter layouts, oracle risk, default (executable) controller: 0 collisions. (The
+    paper's heading conversion collided here; on the 1000 layouts of every family the default
+    still collides on 70, 52 of them with a mover faster than v_max: README.)"""
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}
 

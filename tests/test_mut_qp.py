@@ -299,6 +299,7 @@ def test_the_controller_uses_the_obstacle_velocity_by_default():
     np.testing.assert_allclose(static, still, atol=1e-9)
     assert moving[0] < static[0] - 0.1, "an approaching obstacle leaves less room"
     params = AlphaAdjParams()
+    params.unicycle.mode = "heading"   # no wheel box: the whole speed disc is reachable
     still = controller_u(CbfQpController.from_params([0.4], params), velocities=((0, 0),))[0]
     assert controller_u(CbfQpController.from_params([0.4], params))[0][0] < still[0] - 0.1
     params.cbf.use_obstacle_velocity = False

@@ -26,14 +26,22 @@ def finite_commands(traj):
 
 
 HEADING_DRIVES_IN = (
-    "finding: the default 'heading' unicycle conversion drives forward (v = |u| cos err > 0) "
+    "finding: the paper's 'heading' unicycle conversion drives forward (v = |u| cos err > 0) "
     "while it turns toward a u_safe that points away, so from inside the padding the robot "
     "arcs into the obstacle; 'reversible', 'lookahead', 'executable' and 'heading_safe' back out. See the report.")
 
 
+LOOKAHEAD_IN_PADDING_GRAZES = (
+    "finding: 'lookahead' (no wheel box in the QP) with the default l = 0.10 absorbed in the "
+    "padding backs out too slowly for the base's acceleration limits and grazes (0.4 mm); "
+    "with R + padding + l (l = 0.15) it backs out, and 'executable' does with the defaults.")
+
+
 @pytest.mark.parametrize("mode", [
     pytest.param("heading", marks=pytest.mark.xfail(strict=True, reason=HEADING_DRIVES_IN)),
-    "reversible", "lookahead", "executable", "heading_safe"])
+    "reversible", "lookahead", "executable", "heading_safe",
+    pytest.param("lookahead-defaults",
+                 marks=pytest.mark.xfail(strict=True, reason=LOOKAHEAD_IN_PADDING_GRAZES))])
 def test_start_inside_the_padded_radius_backs_out_without_nan(mode):
     # Clearance 0.05 m at the start, inside the 0.10 m padding: h < 0 from step 0.
     ob = Obstacle(name="close", center=[0.65, 0.03], radius=0.30)
@@ -41,7 +49,9 @@ def test_start_inside_the_padded_radius_backs_out_without_nan(mode):
     scenario = Scenario(name="inside-padding", start=[0.0, 0.0, 0.0], goal=[5.0, 0.0],
                         obstacles=[ob], max_steps=1200)
     params = AlphaAdjParams()
-    params.unicycle.mode = mode
+    params.unicycle.mode = mode.removesuffix("-defaults")
+    if mode == "lookahead":
+        params.unicycle.lookahead, params.unicycle.lookahead_in_padding = 0.15, False
     r = run_rollout(RolloutConfig(scenario=scenario, randomize=False, params=params),
                     risk_model=OracleRiskModel())
     t = r.trajectory
@@ -64,21 +74,31 @@ def squeeze(speed=0.8, x_offset=0.02):
                     max_steps=600)
 
 
+@pytest.mark.parametrize("mode", ["heading", "executable"])
 @pytest.mark.parametrize("method", ["alphaadj", "fixed_min"])
-def test_obstacles_closing_from_both_sides_take_a_logged_fallback_never_nan(method):
-    r = run_rollout(RolloutConfig(scenario=squeeze(), method=method, randomize=False),
-                    risk_model=OracleRiskModel())
+def test_obstacles_closing_from_both_sides_take_a_logged_fallback_never_nan(method, mode):
+    params = AlphaAdjParams()
+    params.unicycle.mode = mode
+    r = run_rollout(RolloutConfig(scenario=squeeze(), method=method, randomize=False,
+                                  params=params), risk_model=OracleRiskModel())
     t, m = r.trajectory, r.metrics
     assert finite_commands(t)
     status = t["qp_status"]
     fallback = np.isin(status, [QpStatus.FALLBACK_BRAKE, QpStatus.FALLBACK_ESCAPE])
     assert fallback.any(), "the squeeze makes the QP infeasible"
     assert m["qp_fallback_steps"] == int(np.sum(status != QpStatus.SOLVED)) >= int(fallback.sum())
-    # An escape fallback drives at v_max along the summed normals (here: out along +-x).
+    # An escape fallback drives at v_max along the summed normals (here: out along +-x);
+    # with the wheel box, as fast as one step's acceleration reaches.
     escape = status == QpStatus.FALLBACK_ESCAPE
-    if escape.any():
-        speed = np.hypot(t["u_safe_x"], t["u_safe_y"])[escape]
-        np.testing.assert_allclose(speed, AlphaAdjParams().cbf.v_max, rtol=1e-6)
+    assert escape.any()
+    speed = np.hypot(t["u_safe_x"], t["u_safe_y"])[escape]
+    if mode == "heading":
+        np.testing.assert_allclose(speed, params.cbf.v_max, rtol=1e-6)
+    else:
+        reach = np.hypot(t["v"], params.unicycle.lookahead * t["omega"])[escape]
+        assert np.all(speed <= params.cbf.v_max + 1e-9)
+        assert np.all(speed <= reach + params.robot.accel_max / 60 + 1e-9)
+        assert np.all(np.abs(t["v_cmd"] - t["v"]) <= params.robot.accel_max / 60 + 1e-12)
     # The fallback starts before contact: it is what the robot did while being squeezed.
     first = int(np.argmax(fallback))
     assert t["clearance_m"][first] > 0.0
@@ -105,7 +125,8 @@ def one_obstacle(center=(3.0, 0.0)):
 def test_zero_distance_in_the_diagram_brakes():
     handles, context = built(one_obstacle())
     robot_context = handles.robot.GetMyMutableContextFromRoot(context)
-    handles.robot.set_pose(robot_context, [3.0, 0.0, 0.0])   # on the obstacle's centre
+    ahead = AlphaAdjParams().unicycle.lookahead    # the default barrier's point, l ahead
+    handles.robot.set_pose(robot_context, [3.0 - ahead, 0.0, 0.0])   # on the obstacle's centre
     u, status, command = read(handles, context)
     assert status == QpStatus.FALLBACK_BRAKE
     np.testing.assert_array_equal(u, [0.0, 0.0])

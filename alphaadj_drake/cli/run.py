@@ -44,7 +44,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              "fusion.t_stale, 1.5)")
     parser.add_argument("--unicycle", choices=UNICYCLE_MODES, default=None,
                         help="u_safe -> (v, omega) conversion (default: the params file's "
-                             "unicycle.mode, heading: the paper's)")
+                             "unicycle.mode, executable; heading is the paper's)")
     parser.add_argument("--params", default=None, help="YAML file of AlphaAdjParams overrides")
     parser.add_argument("--no-randomize", action="store_true",
                         help="run the scenario exactly as written, without the seed's jitter")

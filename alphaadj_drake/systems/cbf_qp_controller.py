@@ -509,7 +509,8 @@ class CbfQpController(LeafSystem):
         p = np.asarray(x[:2], float)
         box = None
         if self._lookahead > 0.0:
-            c, s = math.cos(x[2]), math.sin(x[2])
+            psi = float(x[2])   # math.cos raises on inf; NaN makes solve_cbf_qp say BAD_INPUT
+            c, s = (math.cos(psi), math.sin(psi)) if math.isfinite(psi) else (math.nan, math.nan)
             p = p + self._lookahead * np.array([c, s])
             if self._limits is not None:
                 lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
