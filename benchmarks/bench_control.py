@@ -81,33 +81,55 @@ def tail(t) -> str:
     return f"{np.percentile(np.median(t, axis=0), 99):.1f} us"
 
 
-def control_step(samples: int, unicycle_mode: str = "heading"):
-    """cap + fusion + QP + unicycle (and the geometry they read), through the diagram's ports;
-    None when the diagram does not build ``unicycle_mode``'s controller (no velocity port)."""
+def _control_diagram(unicycle_mode):
     from alphaadj_drake.diagrams.navigation import build_navigation_diagram
     from alphaadj_drake.models.oracle import OracleRiskModel
     from alphaadj_drake.params import AlphaAdjParams
     from alphaadj_drake.scenarios.schema import load_scenario
     params = AlphaAdjParams()
-    params.unicycle.mode = unicycle_mode
-    h = build_navigation_diagram(load_scenario("cluttered"), "alphaadj", OracleRiskModel(),
-                                 params)
-    if unicycle_mode == "executable" and not h.cbf.HasInputPort("velocity"):
-        h.estimator.close()
-        return None
+    if unicycle_mode is not None:
+        params.unicycle.mode = unicycle_mode
+    return build_navigation_diagram(load_scenario("cluttered"), "alphaadj", OracleRiskModel(),
+                                    params), params
+
+
+def _time_command(h, states):
+    """us per Eval of the command port (cap + fusion + QP + unicycle and the geometry they
+    read) at each (t, pose, velocity)."""
     ctx = h.diagram.CreateDefaultContext()
     robot_ctx = h.robot.GetMyMutableContextFromRoot(ctx)
     port = h.output("command")
-    rng = np.random.default_rng(1)
     times = []
-    for _ in range(samples):
-        h.robot.set_pose(robot_ctx, [rng.uniform(0, 9), rng.uniform(-1, 1), rng.uniform(-1, 1)],
-                         [rng.uniform(0, 0.5), 0.0])
+    for t, pose, velocity in states:
+        ctx.SetTime(t)
+        h.robot.set_pose(robot_ctx, pose, velocity)
         t0 = time.perf_counter()
         port.Eval(ctx)
         times.append(time.perf_counter() - t0)
     h.estimator.close()
     return np.array(times) * 1e6
+
+
+def control_step(samples: int, unicycle_mode: str | None = None):
+    """The whole control step at random poses and speeds (t = 0), in ``unicycle_mode``
+    (default: the params' default)."""
+    h, _ = _control_diagram(unicycle_mode)
+    rng = np.random.default_rng(1)
+    states = [(0.0, [rng.uniform(0, 9), rng.uniform(-1, 1), rng.uniform(-1, 1)],
+               [rng.uniform(0, 0.5), 0.0]) for _ in range(samples)]
+    return _time_command(h, states)
+
+
+def control_step_closed_loop(unicycle_mode: str | None = None):
+    """The whole control step at the (t, pose, velocity) of every step of one oracle rollout
+    of cluttered in the same mode: the states the loop really meets."""
+    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+    h, params = _control_diagram(unicycle_mode)
+    tr = run_rollout(RolloutConfig(scenario="cluttered", risk="oracle", seed=0,
+                                   params=params)).trajectory
+    states = [(tr["t"][k], [tr["x"][k], tr["y"][k], tr["psi"][k]], [tr["v"][k], tr["omega"][k]])
+              for k in range(len(tr["t"]))]
+    return _time_command(h, states)
 
 
 def closed_loop(risk: str, env: str, repeats: int):
@@ -157,20 +179,26 @@ def main(argv=None) -> int:
                  f"{np.median(qr) / np.median(er):.2f}x the exact solver; "
                  f"{100 * br.mean():.0f}% bind ({100 * rbr.mean():.0f}% on a barrier)"))
     ref_step = reference_ms()
+    from alphaadj_drake.params import AlphaAdjParams
+    default_mode = AlphaAdjParams().unicycle.mode
     step = control_step(samples // 5)
-    rows.append(("whole control step, median", f"{np.median(step):.1f} us", "<= 150 us",
-                 f"p99 {np.percentile(step, 99):.1f} us; machine ref {ref_step:.1f} ms"))
-    step = control_step(samples // 5, "executable")
-    rows.append(("  same, unicycle.mode executable (wheel box in the QP), median",
-                 "n/a" if step is None else f"{np.median(step):.1f} us", "",
-                 "the controller is not built with CbfQpController.from_params" if step is None
-                 else f"p99 {np.percentile(step, 99):.1f} us; random poses and speeds, so most "
-                 "states need a solve (the box rarely holds u_nom)"))
-    step = control_step(samples // 5, "heading_safe")
-    rows.append(("  same, unicycle.mode heading_safe (speed bounds on the centre), median",
-                 f"{np.median(step):.1f} us", "",
-                 f"p99 {np.percentile(step, 99):.1f} us; the paper's QP plus the v bounds (random "
-                 "poses, often inside an obstacle: most rows conflict there)"))
+    rows.append((f"whole control step, default unicycle.mode {default_mode}, random states, "
+                 "median", f"{np.median(step):.1f} us", "<= 150 us",
+                 f"p99 {np.percentile(step, 99):.1f} us; random poses and speeds (most need a "
+                 f"solve: the wheel box rarely holds u_nom there); machine ref {ref_step:.1f} ms"))
+    step = control_step_closed_loop()
+    rows.append(("  same, at every step of a cluttered rollout (oracle), median",
+                 f"{np.median(step):.1f} us", "<= 150 us",
+                 f"p99 {np.percentile(step, 99):.1f} us over {len(step)} steps"))
+    for mode, what in (("heading", "the paper's conversion, no wheel box"),
+                       ("heading_safe", "the paper's QP plus the v bounds; random poses, often "
+                                        "inside an obstacle: most rows conflict there")):
+        step = control_step(samples // 5, mode)
+        loop = control_step_closed_loop(mode)
+        rows.append((f"  same, unicycle.mode {mode}, random / rollout states, median",
+                     f"{np.median(step):.1f} / {np.median(loop):.1f} us", "",
+                     f"p99 {np.percentile(step, 99):.1f} / {np.percentile(loop, 99):.1f} us; "
+                     + what))
     rt, ref = closed_loop("oracle", "toy", 2 if args.quick else 5)
     rows.append(("closed-loop sim, no camera", f"{np.median(rt):.1f}x real time", ">= 80x",
                  f"cluttered, oracle risk, 1800 steps; runs {_spread(rt)}; "

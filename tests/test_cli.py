@@ -432,6 +432,20 @@ def _plan(argv):
     return args, reproduce_cli.build_plan(args)
 
 
+def test_reproduce_unicycle_overrides_the_params_file_mode(tmp_path):
+    _, plan = _plan(["--quick", "--risk", "oracle"])
+    assert plan.params.unicycle.mode == "executable"          # the default
+    path = tmp_path / "p.yaml"
+    path.write_text("unicycle:\n  mode: heading_safe\n  safe_margin: 0.05\n")
+    _, plan = _plan(["--quick", "--risk", "oracle", "--params", str(path),
+                     "--unicycle", "heading"])
+    assert plan.params.unicycle.mode == "heading" and plan.params.unicycle.safe_margin == 0.05
+    path.write_text("unicycle:\n  safe_margin: 0.5\n")          # > cbf.padding: heading_safe only
+    _plan(["--quick", "--risk", "oracle", "--params", str(path), "--unicycle", "heading"])
+    with pytest.raises(reproduce_cli.UsageError, match="--unicycle heading_safe: .*safe_margin"):
+        _plan(["--quick", "--risk", "oracle", "--params", str(path), "--unicycle", "heading_safe"])
+
+
 def test_quick_says_it_leaves_out_the_dynamic_scenes():
     args, plan = _plan(["--quick", "--risk", "oracle"])
     text = "; ".join(reproduce_cli.quick_left_out(args, plan))
