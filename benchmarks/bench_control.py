@@ -33,9 +33,11 @@ def qp_step(samples: int, n: int = 4):
 
 
 def rollout_qp_states(scenario_name: str = "cluttered"):
-    """The QP inputs of every control step of one oracle rollout (the closed loop's own states)."""
+    """The QP inputs of every control step of one oracle rollout in the paper's heading mode
+    (the closed loop's own states)."""
     import alphaadj_drake.systems.cbf_qp_controller as cbf
     from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+    from alphaadj_drake.params import AlphaAdjParams
     states, solve = [], cbf.solve_cbf_qp
 
     def recording(qp, p, u_nom, c, v, r, a, box=None):
@@ -43,7 +45,9 @@ def rollout_qp_states(scenario_name: str = "cluttered"):
         return solve(qp, p, u_nom, c, v, r, a, box)
     cbf.solve_cbf_qp = recording
     try:
-        run_rollout(RolloutConfig(scenario=scenario_name, risk="oracle", seed=0))
+        params = AlphaAdjParams()
+        params.unicycle.mode = "heading"   # the paper's program (no wheel box), as time_qp solves
+        run_rollout(RolloutConfig(scenario=scenario_name, risk="oracle", seed=0, params=params))
     finally:
         cbf.solve_cbf_qp = solve
     return states
@@ -120,16 +124,29 @@ def control_step(samples: int, unicycle_mode: str | None = None):
     return _time_command(h, states)
 
 
-def control_step_closed_loop(unicycle_mode: str | None = None):
-    """The whole control step at the (t, pose, velocity) of every step of one oracle rollout
-    of cluttered in the same mode: the states the loop really meets."""
-    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
-    h, params = _control_diagram(unicycle_mode)
-    tr = run_rollout(RolloutConfig(scenario="cluttered", risk="oracle", seed=0,
-                                   params=params)).trajectory
-    states = [(tr["t"][k], [tr["x"][k], tr["y"][k], tr["psi"][k]], [tr["v"][k], tr["omega"][k]])
-              for k in range(len(tr["t"]))]
-    return _time_command(h, states)
+def control_step_closed_loop(unicycle_mode: str | None = None, steps: int = 1500):
+    """The whole control step inside a simulation of cluttered (oracle, as written), at each
+    of ``steps`` steps, from the loop's own pose, velocity, obstacles and estimator state.
+    The step's own publish has evaluated the command already; setting the time again
+    invalidates everything that depends on it (the obstacles, the staleness, so the caps,
+    the fusion, the QP and the unicycle), and the Eval computes them afresh."""
+    from pydrake.systems.analysis import Simulator
+
+    from alphaadj_drake.params import CONTROL_DT
+    h, _ = _control_diagram(unicycle_mode)
+    simulator = Simulator(h.diagram)
+    simulator.Initialize()
+    ctx = simulator.get_context()
+    port = h.output("command")
+    times = []
+    for k in range(1, steps + 1):
+        simulator.AdvanceTo(k * CONTROL_DT)
+        ctx.SetTime(ctx.get_time())   # the step's publish already cached it: invalidate
+        t0 = time.perf_counter()
+        port.Eval(ctx)
+        times.append(time.perf_counter() - t0)
+    h.estimator.close()
+    return np.array(times) * 1e6
 
 
 def closed_loop(risk: str, env: str, repeats: int):
@@ -187,7 +204,7 @@ def main(argv=None) -> int:
                  f"p99 {np.percentile(step, 99):.1f} us; random poses and speeds (most need a "
                  f"solve: the wheel box rarely holds u_nom there); machine ref {ref_step:.1f} ms"))
     step = control_step_closed_loop()
-    rows.append(("  same, at every step of a cluttered rollout (oracle), median",
+    rows.append(("  same, inside a simulation of cluttered (oracle), 1500 steps, median",
                  f"{np.median(step):.1f} us", "<= 150 us",
                  f"p99 {np.percentile(step, 99):.1f} us over {len(step)} steps"))
     for mode, what in (("heading", "the paper's conversion, no wheel box"),
@@ -195,7 +212,7 @@ def main(argv=None) -> int:
                                         "inside an obstacle: most rows conflict there")):
         step = control_step(samples // 5, mode)
         loop = control_step_closed_loop(mode)
-        rows.append((f"  same, unicycle.mode {mode}, random / rollout states, median",
+        rows.append((f"  same, unicycle.mode {mode}, random / in-simulation states, median",
                      f"{np.median(step):.1f} / {np.median(loop):.1f} us", "",
                      f"p99 {np.percentile(step, 99):.1f} / {np.percentile(loop, 99):.1f} us; "
                      + what))

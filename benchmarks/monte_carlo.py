@@ -67,7 +67,7 @@ def main(argv=None) -> int:
                         help="also write the summary and per-layout rows as JSON")
     parser.add_argument("--params", default=None, metavar="FILE",
                         help="YAML overrides of AlphaAdjParams, as for alphaadj run (e.g. "
-                             "unicycle: {mode: executable}); default: the defaults")
+                             "unicycle: {mode: heading}, the paper's conversion); default: the defaults")
     args = parser.parse_args(argv)
     if args.layouts < 1 or args.jobs < 1:
         parser.error("--layouts and --jobs must be >= 1")

@@ -125,7 +125,7 @@ def test_peak_speed_of_each_motion():
 def test_no_layout_collides(batch):
     """The 50 scatter layouts, oracle risk, default (executable) controller: 0 collisions. (The
     paper's heading conversion collided here; on the 1000 layouts of every family the default
-    still collides on 70, 52 of them with a mover faster than v_max: README.)"""
+    still collides on 70, 59 of them with a mover faster than v_max: README.)"""
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}
 

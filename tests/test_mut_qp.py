@@ -298,13 +298,20 @@ def test_the_controller_uses_the_obstacle_velocity_by_default():
     still = controller_u(CbfQpController([0.4], 0.3, 0.1, V_MAX), velocities=((0.0, 0.0),))[0]
     np.testing.assert_allclose(static, still, atol=1e-9)
     assert moving[0] < static[0] - 0.1, "an approaching obstacle leaves less room"
-    params = AlphaAdjParams()
-    params.unicycle.mode = "heading"   # no wheel box: the whole speed disc is reachable
-    still = controller_u(CbfQpController.from_params([0.4], params), velocities=((0, 0),))[0]
-    assert controller_u(CbfQpController.from_params([0.4], params))[0][0] < still[0] - 0.1
-    params.cbf.use_obstacle_velocity = False
-    np.testing.assert_allclose(controller_u(CbfQpController.from_params([0.4], params))[0],
-                               still, atol=1e-9)
+    for mode in ("heading", "executable"):
+        params = AlphaAdjParams()
+        params.unicycle.mode = mode
+        # The executable box: one step reaches the whole speed range, so only the rows bind.
+        params.robot.accel_max = params.robot.yaw_accel_max = 1000.0
+        velocity = (0.0, 0.0) if mode == "executable" else None
+
+        def u(params=params, velocity=velocity, **kw):
+            return controller_u(CbfQpController.from_params([0.4], params), velocity=velocity,
+                                **kw)[0]
+        still = u(velocities=((0, 0),))
+        assert u()[0] < still[0] - 0.1, mode
+        params.cbf.use_obstacle_velocity = False
+        np.testing.assert_allclose(u(), still, atol=1e-9)
 
 
 def test_wheel_limits_need_a_lookahead_and_say_so():

@@ -28,7 +28,8 @@ def finite_commands(traj):
 HEADING_DRIVES_IN = (
     "finding: the paper's 'heading' unicycle conversion drives forward (v = |u| cos err > 0) "
     "while it turns toward a u_safe that points away, so from inside the padding the robot "
-    "arcs into the obstacle; 'reversible', 'lookahead', 'executable' and 'heading_safe' back out. See the report.")
+    "arcs into the obstacle; 'reversible', 'lookahead' (l = 0.15, full disc), 'executable' and "
+    "'heading_safe' back out. See the report.")
 
 
 LOOKAHEAD_IN_PADDING_GRAZES = (
@@ -95,17 +96,20 @@ def test_obstacles_closing_from_both_sides_take_a_logged_fallback_never_nan(meth
     if mode == "heading":
         np.testing.assert_allclose(speed, params.cbf.v_max, rtol=1e-6)
     else:
-        reach = np.hypot(t["v"], params.unicycle.lookahead * t["omega"])[escape]
+        dv, dw = params.robot.accel_max / 60, params.robot.yaw_accel_max / 60
+        reach = np.hypot(np.abs(t["v"]) + dv,
+                         params.unicycle.lookahead * (np.abs(t["omega"]) + dw))[escape]
         assert np.all(speed <= params.cbf.v_max + 1e-9)
-        assert np.all(speed <= reach + params.robot.accel_max / 60 + 1e-9)
+        assert np.all(speed <= reach + 1e-9)
         assert np.all(np.abs(t["v_cmd"] - t["v"]) <= params.robot.accel_max / 60 + 1e-12)
     # The fallback starts before contact: it is what the robot did while being squeezed.
     first = int(np.argmax(fallback))
     assert t["clearance_m"][first] > 0.0
 
 
-def built(scenario):
-    handles = build_navigation_diagram(scenario, "alphaadj", OracleRiskModel(), AlphaAdjParams())
+def built(scenario, params=None):
+    handles = build_navigation_diagram(scenario, "alphaadj", OracleRiskModel(),
+                                       params or AlphaAdjParams())
     context = handles.diagram.CreateDefaultContext()
     return handles, context
 
@@ -122,10 +126,13 @@ def one_obstacle(center=(3.0, 0.0)):
                     obstacles=[Obstacle(name="o", center=list(center), radius=0.4)])
 
 
-def test_zero_distance_in_the_diagram_brakes():
-    handles, context = built(one_obstacle())
+@pytest.mark.parametrize("mode", ["executable", "heading"])
+def test_zero_distance_in_the_diagram_brakes(mode):
+    params = AlphaAdjParams()
+    params.unicycle.mode = mode
+    handles, context = built(one_obstacle(), params)
     robot_context = handles.robot.GetMyMutableContextFromRoot(context)
-    ahead = AlphaAdjParams().unicycle.lookahead    # the default barrier's point, l ahead
+    ahead = params.unicycle.lookahead if mode == "executable" else 0.0   # the barrier's point
     handles.robot.set_pose(robot_context, [3.0 - ahead, 0.0, 0.0])   # on the obstacle's centre
     u, status, command = read(handles, context)
     assert status == QpStatus.FALLBACK_BRAKE
@@ -133,15 +140,20 @@ def test_zero_distance_in_the_diagram_brakes():
     assert np.all(np.isfinite(command))
 
 
+@pytest.mark.parametrize("mode", ["executable", "heading"])
 @pytest.mark.parametrize("pose", [[math.nan, 0.0, 0.0], [0.0, math.inf, 0.0],
-                                  [1.0, 0.0, math.nan], [-math.inf, math.nan, math.inf]])
-def test_non_finite_robot_state_in_the_diagram_is_bad_input_and_a_stop(pose):
-    handles, context = built(one_obstacle())
+                                  [1.0, 0.0, math.nan], [1.0, 0.0, math.inf],
+                                  [-math.inf, math.nan, math.inf]])
+def test_non_finite_robot_state_in_the_diagram_is_bad_input_and_a_stop(pose, mode):
+    params = AlphaAdjParams()
+    params.unicycle.mode = mode
+    handles, context = built(one_obstacle(), params)
     handles.robot.set_pose(handles.robot.GetMyMutableContextFromRoot(context), pose)
     u, status, command = read(handles, context)
     assert np.all(np.isfinite(u))
     np.testing.assert_array_equal(command, [0.0, 0.0])   # the unicycle stops on NaN
-    if not np.all(np.isfinite(pose[:2])):                 # the QP reads the position only
+    # heading's QP reads the position only; executable's look-ahead point needs the heading too.
+    if not np.all(np.isfinite(pose[:2] if mode == "heading" else pose)):
         assert status == QpStatus.BAD_INPUT
         np.testing.assert_array_equal(u, [0.0, 0.0])
 

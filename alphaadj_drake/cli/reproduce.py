@@ -494,6 +494,7 @@ def run(args: argparse.Namespace) -> int:
         "sweep": (f"fixed α {', '.join(f'{a:g}' for a in plan.sweep_alphas)}, "
                   f"{plan.sweep_runs} runs each" if plan.has_sweep else "not run"),
         **({"shared rows": shared_rows_text(plan, shared)} if shared else {}),
+        "unicycle": plan.params.unicycle.mode,
         "params": f"params.yaml (sha {runner.params_sha(plan.params)})",
         "rows in this report": f"{len(rows)} of {n_planned} planned ({len(shared)} shared)",
     }

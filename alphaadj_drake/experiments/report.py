@@ -349,7 +349,8 @@ def check_claims(cells: dict, variant: tuple,
             + (": " + ", ".join(_setup_name(*k) for k in coll) if coll else ""),
             f"with α_max = {p.risk_map.alpha_max} the CBF may already be conservative enough "
             f"for this robot model (unicycle.mode = {p.unicycle.mode!r}, padding "
-            f"{p.cbf.padding} m); the paper's collisions come from the point/unicycle mismatch"))
+            f"{p.cbf.padding} m); the paper's collisions come from the point/unicycle mismatch, "
+            "which the executable mode removes (`--unicycle heading` is the paper's)"))
 
     mn = have["fixed_min"]
     if mn:
