@@ -33,6 +33,7 @@ from alphaadj_drake.experiments.monte_carlo import (
     static_path_length,
     summarize,
 )
+from alphaadj_drake.params import AlphaAdjParams
 from alphaadj_drake.scenarios.schema import (
     Linear,
     Obstacle,
@@ -128,6 +129,18 @@ def test_no_layout_collides(batch):
     still collides on 70, 59 of them with a mover faster than v_max: README.)"""
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "finding: the paper's 'heading' conversion collides on the same 50 layouts (it drives in "
+    "while it turns toward a u_safe that points away; on 1000 layouts of every family 128 "
+    "collisions, 40 without a faster mover, against the default's 70 and 11: README)"))
+def test_no_layout_collides_with_the_papers_heading_conversion():
+    params = AlphaAdjParams()
+    params.unicycle.mode = "heading"
+    s = summarize(run_monte_carlo(range(N_LAYOUTS), risk="oracle", env="toy", jobs=2,
+                                  xcheck_states=0, params=params))
+    assert s["collision_rate"] == 0.0, s["collision_seeds"]
 
 
 # ---- layout families ----------------------------------------------------------------------
