@@ -35,6 +35,14 @@ def positive_float(text: str) -> float:
     return v
 
 
+def add_unicycle_option(parser: argparse.ArgumentParser) -> None:
+    """--unicycle MODE: the u_safe -> (v, omega) conversion, over the params file's."""
+    from alphaadj_drake.params import UNICYCLE_MODES, UnicycleParams
+    parser.add_argument("--unicycle", choices=UNICYCLE_MODES, default=None,
+                        help="u_safe -> (v, omega) conversion (default: the params file's "
+                             f"unicycle.mode, {UnicycleParams().mode}; heading is the paper's)")
+
+
 def load_params(path, *, option: str = "--params"):
     """AlphaAdjParams from a YAML file (fields as in params.py), or the defaults.
 

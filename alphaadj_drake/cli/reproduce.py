@@ -24,7 +24,7 @@ import numpy as np
 
 from alphaadj_drake.experiments import figures, report, runner
 from alphaadj_drake.experiments.video import reproduce_videos
-from alphaadj_drake.params import UNICYCLE_MODES, AlphaAdjParams
+from alphaadj_drake.params import AlphaAdjParams
 from alphaadj_drake.scenarios.schema import BUILTIN_SCENARIOS, ENVIRONMENTS, SEMANTIC_SCENARIOS
 
 PAPER_RUNS = 25
@@ -93,9 +93,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first seed")
     parser.add_argument("--params", default=None,
                         help="YAML file of AlphaAdjParams (default: the built-in values)")
-    parser.add_argument("--unicycle", choices=UNICYCLE_MODES, default=None,
-                        help="u_safe -> (v, omega) conversion, over the params file's "
-                             "unicycle.mode (default executable; heading is the paper's)")
+    from alphaadj_drake.cli.common import add_unicycle_option
+    add_unicycle_option(parser)
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite the tables and figures from results.csv, run nothing")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")

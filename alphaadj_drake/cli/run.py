@@ -9,6 +9,7 @@ from pathlib import Path
 
 from alphaadj_drake.cli.common import (
     STALE_WARN_FRACTION,
+    add_unicycle_option,
     load_params,
     method_queries_risk,
     non_negative_int,
@@ -24,7 +25,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     from alphaadj_drake.diagrams.navigation import METHODS_HELP
     from alphaadj_drake.diagrams.rollout import LATENCY_HELP
     from alphaadj_drake.models.registry import RISK_SPEC_HELP
-    from alphaadj_drake.params import UNICYCLE_MODES
     from alphaadj_drake.scenarios.schema import ENVIRONMENTS
     parser.add_argument("--scenario", default="frontal",
                         help="frontal | cluttered | dynamic | dynamic_frontal | PATH.yaml "
@@ -42,9 +42,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--t-stale", type=positive_float, default=None,
                         help="staleness threshold T_stale in s (default: the params file's "
                              "fusion.t_stale, 1.5)")
-    parser.add_argument("--unicycle", choices=UNICYCLE_MODES, default=None,
-                        help="u_safe -> (v, omega) conversion (default: the params file's "
-                             "unicycle.mode, executable; heading is the paper's)")
+    add_unicycle_option(parser)
     parser.add_argument("--params", default=None, help="YAML file of AlphaAdjParams overrides")
     parser.add_argument("--no-randomize", action="store_true",
                         help="run the scenario exactly as written, without the seed's jitter")
