@@ -380,15 +380,22 @@ def shared_row_stands(job: runner.Job, row: dict) -> bool:
     return not row.get("error") and row.get("vlm_invalid") == 0
 
 
+def _stand_in(plan: Plan, job: runner.Job, rows: dict) -> tuple[Optional[dict], bool]:
+    """The row in ``rows`` of the run that stands for ``job`` (None: it has none, or none yet)
+    and whether that row stands (shared_row_stands)."""
+    source = shared_job(plan, job)
+    row = rows.get(source.key()) if source is not None else None
+    return row, row is not None and shared_row_stands(job, row)
+
+
 def unshared_tasks(plan: Plan) -> list[runner.Task]:
     """The shared jobs whose stand-in's row (in results.csv) cannot stand for them: they run."""
     rows = runner.latest_rows(runner.read_results(plan.out / runner.RESULTS_FILE),
                               runner.params_sha(plan.params))
     out = []
     for task in _planned_tasks(plan):
-        source = shared_job(plan, task.job)
-        if source is not None and source.key() in rows \
-                and not shared_row_stands(task.job, rows[source.key()]):
+        row, stands = _stand_in(plan, task.job, rows)
+        if row is not None and not stands:
             out.append(task)
     return out
 
@@ -420,11 +427,10 @@ def plan_rows(plan: Plan, jobs: Optional[list] = None) -> tuple[list[dict], int,
     stale = sum(1 for r in all_rows if r.get("params_sha") != sha)
     out, shared = [], []
     for job in planned_jobs(plan) if jobs is None else jobs:
-        source = shared_job(plan, job)
-        if source is not None and source.key() in rows \
-                and shared_row_stands(job, rows[source.key()]):
+        row, stands = _stand_in(plan, job, rows)
+        if stands:
             # A shared row says which backend it stands for, as a row of its own would.
-            out.append({**rows[source.key()], "risk": job.risk, "risk_backend": job.risk})
+            out.append({**row, "risk": job.risk, "risk_backend": job.risk})
             shared.append(job)
         elif job.key() in rows:   # its own run (e.g. an older results.csv)
             out.append(rows[job.key()])
