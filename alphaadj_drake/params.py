@@ -247,6 +247,11 @@ class CameraParams:
         width, height = preferred or DEFAULT_IMAGE_SIZE
         return dc.replace(self, width=int(width), height=int(height))
 
+    def horizontal_fov_rad(self) -> float:
+        """The full horizontal field of view (rad) of the resolved frame."""
+        c = self.resolved()
+        return 2.0 * math.atan(math.tan(math.radians(c.fov_y_deg) / 2.0) * c.width / c.height)
+
     def validate(self) -> None:
         if (self.width is None) != (self.height is None):
             raise ValueError("camera.width and camera.height: set both or neither (neither: the "

@@ -27,12 +27,6 @@ import numpy as np
 LOOKBACK_S = 3.0
 
 
-def horizontal_fov(camera) -> float:
-    """The camera's full horizontal field of view (rad)."""
-    half_y = math.radians(camera.fov_y_deg) / 2.0
-    return 2.0 * math.atan(math.tan(half_y) * camera.width / camera.height)
-
-
 def in_view(x, y, psi, cx, cy, radius, mount_forward, hfov) -> bool:
     """Whether any part of the circle (cx, cy, radius) lies within the horizontal field of
     view of a camera mount_forward ahead of (x, y) looking along psi."""
@@ -58,7 +52,7 @@ def _run(task):
                                        seed=seed, params=params))
     tr, sc = result.trajectory, result.scenario
     camera = params.camera.resolved(EmbeddedRiskModel.image_size)
-    hfov = horizontal_fov(camera)
+    hfov = camera.horizontal_fov_rad()
     fresh = tr["stale"] < 0.5
     out = []
     for j, ob in enumerate(sc.obstacles):

@@ -168,3 +168,12 @@ def test_a_half_set_camera_size_is_an_error_not_ignored():
         CameraParams(height=120).resolved((192, 144))
     with pytest.raises(ValueError, match="set both or neither"):
         FrameRenderer(Scenario(name="empty"), "toy", CameraParams(width=200))
+
+
+def test_horizontal_field_of_view_follows_the_frame_aspect():
+    # tan(h / 2) = tan(v / 2) * width / height; a square frame has h = v.
+    c = CameraParams(width=96, height=72, fov_y_deg=60.0)
+    assert math.tan(c.horizontal_fov_rad() / 2) == pytest.approx(math.tan(math.pi / 6) * 4 / 3)
+    assert CameraParams(width=64, height=64, fov_y_deg=50.0).horizontal_fov_rad() == \
+        pytest.approx(math.radians(50.0))
+    assert CameraParams().horizontal_fov_rad() == CameraParams().resolved().horizontal_fov_rad()

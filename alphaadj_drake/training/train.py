@@ -347,8 +347,7 @@ def measure_latency(weights, repeats: int = 200, size: tuple = (320, 240)) -> di
 
 def camera_half_fov_deg(camera: CameraParams | None = None) -> float:
     """Horizontal half field of view of the default camera, degrees."""
-    c = (camera or CameraParams()).resolved()
-    return math.degrees(math.atan(math.tan(math.radians(c.fov_y_deg) / 2) * c.width / c.height))
+    return math.degrees((camera or CameraParams()).horizontal_fov_rad() / 2.0)
 
 
 def _fmt(m: dict) -> str:
