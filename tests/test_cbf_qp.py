@@ -267,9 +267,11 @@ def test_wheel_box_is_what_one_step_reaches_within_the_limits():
     assert np.all(np.isnan(lo)) and np.all(np.isnan(hi))
 
 
-def test_executable_qp_matches_the_exact_solver_with_the_box_rows():
+@pytest.mark.parametrize("lorentz_cone", [True, False])
+def test_executable_qp_matches_the_exact_solver_with_the_box_rows(lorentz_cone):
+    # The box lies inside CONE: with or without the cone in the programs, the same optimum.
     rng = np.random.default_rng(77)
-    qp = CbfQp(4, CONE, wheel_box=True)
+    qp = CbfQp(4, CONE, wheel_box=True, lorentz_cone=lorentz_cone)
     compared = fallbacks = 0
     for _ in range(400):
         p, u_nom, c, v, r, alpha = random_state(rng, 4)

@@ -11,9 +11,12 @@ row, the cone and the box within VERIFY_TOL_MPS. Clarabel solves first; when it
 fails or its answer fails the check, SCS (bundled with Drake, no licence) solves
 the same program, and only when both fail does the controller fall back. The
 fallback is the relaxed program, built once beside the first: each barrier row
-gets a slack s_j >= 0 weighted by RELAXED_SLACK_WEIGHT, so u violates the
-barriers as little as it can, all obstacles at once, while the cone and the
-wheel box stay hard. A degenerate row (zero distance) or a failed relaxed solve
+gets a slack s_j >= 0, so u violates the barriers as little as it can, all
+obstacles at once, while the cone and the wheel box stay hard. The controller
+weighs each slack by the inverse square of the base's clearance to that obstacle
+(escape_slack_weights): squeezed, the escape gives up the barrier of the obstacle
+furthest from contact first (uniform weights grazed 11 of 645 Monte-Carlo layouts
+without a faster mover; see docs/DESIGN_NOTES.md). A degenerate row (zero distance) or a failed relaxed solve
 brakes. Non-finite inputs never produce NaN: they brake and report BAD_INPUT.
 
 The executable mode (``wheel_limits``) makes the commanded (v, omega) keep the
@@ -55,6 +58,11 @@ from alphaadj_drake.systems.obstacle_source import (
 )
 
 RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
+# The controller weighs each slack by (ESCAPE_CLEARANCE_REF / clearance_j)^2, the base's own
+# clearance to obstacle j floored at ESCAPE_CLEARANCE_FLOOR: the escape gives up the barrier
+# of the obstacle that is furthest from contact first (see escape_slack_weights).
+ESCAPE_CLEARANCE_REF = 0.15     # m: nearer than this (one padding) to contact, a slack weighs more
+ESCAPE_CLEARANCE_FLOOR = 0.005  # m: the weight stops growing 5 mm from contact (900x at most)
 VERIFY_TOL_MPS = 1e-6        # how far an accepted answer may miss a unit row, the cone or the box
 # Clarabel's default gap tolerance (1e-8) is loose against costs of 1e-8 (u_nom a hair outside
 # the cone): its answers missed the exact optimum by up to 3e-5 m/s. 1e-10 costs no time.
@@ -189,6 +197,18 @@ def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
     return v, v
 
 
+def escape_slack_weights(clearances, reference: float = ESCAPE_CLEARANCE_REF,
+                         floor: float = ESCAPE_CLEARANCE_FLOOR) -> np.ndarray:
+    """The relaxed program's weight on each barrier's slack: RELAXED_SLACK_WEIGHT
+    max(1, (reference / max(clearance_j, floor))^2), from the base's clearance to obstacle j
+    (m, the robot's disc to the obstacle's). Within ``reference`` of contact, violating a
+    barrier costs more the nearer its obstacle is; further out every row weighs
+    RELAXED_SLACK_WEIGHT, as without weights. A NaN clearance counts as contact."""
+    c = np.asarray(clearances, float).reshape(-1)
+    c = np.where(np.isnan(c), floor, np.clip(c, floor, reference))
+    return RELAXED_SLACK_WEIGHT * (reference / c) ** 2
+
+
 def _least_worst_violation(k, b, lo, hi) -> float:
     """argmin over [lo, hi] of f(v) = max_j (b_j - k_j v), exactly: f is the upper envelope of
     lines, so its minimum lies at an end of the interval or where a falling line (k > 0) meets
@@ -215,12 +235,18 @@ class CbfQp:
     """The MathematicalProgram, built once for n obstacles; ``solve`` updates it in place.
 
     ``v_max`` is the cone's radius. With ``wheel_box`` both programs carry the two body rows
-    lo <= R(psi)^T u <= hi, set on each solve. ``last_solver`` says which solver answered.
+    lo <= R(psi)^T u <= hi, set on each solve. ``lorentz_cone=False`` leaves the cone out of
+    both programs, for a caller whose every box lies inside it (the executable mode's cone
+    circumscribes its box: the cone could never bind, and a pure QP solves faster); the check
+    still holds every answer to ||u|| <= v_max. ``last_solver`` says which solver answered.
     ``clarabel_options`` override CLARABEL_OPTIONS (tests use it to make Clarabel fail).
     """
 
     def __init__(self, num_obstacles: int, v_max: float, *, wheel_box: bool = False,
-                 clarabel_options: dict | None = None):
+                 lorentz_cone: bool = True, clarabel_options: dict | None = None):
+        if not (wheel_box or lorentz_cone):
+            raise ValueError("CbfQp: without wheel_box the Lorentz cone is the only speed "
+                             "limit: lorentz_cone=False needs wheel_box=True")
         self.v_max = float(v_max)
         self.prog = MathematicalProgram()
         self.u = self.prog.NewContinuousVariables(2, "u")
@@ -230,8 +256,8 @@ class CbfQp:
             self._cbf = self.prog.AddLinearConstraint(
                 np.zeros((num_obstacles, 2)), np.full(num_obstacles, -np.inf),
                 np.full(num_obstacles, np.inf), self.u)
-        A_cone = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-        self.prog.AddLorentzConeConstraint(A_cone, np.array([self.v_max, 0.0, 0.0]), self.u)
+        A_cone = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) if lorentz_cone else None
+        self._add_cone(self.prog, self.u, A_cone)
         self._box = self._add_box(self.prog, self.u) if wheel_box else None
         # Drake reports Clarabel's AlmostSolved and SCS's solved-inaccurate as success: only
         # a full-accuracy status counts (AlmostSolved answers missed the optimum by 1e-4 m/s).
@@ -247,6 +273,10 @@ class CbfQp:
         # The relaxed program keeps Clarabel's default gaps: at 1e-10 it ended AlmostSolved on
         # 2 of 215 infeasible random states (20 obstacles), which then cost an SCS solve.
         _options(self.relaxed, {**RELAXED_CLARABEL_OPTIONS, **(clarabel_options or {})})
+
+    def _add_cone(self, prog, u, A_cone) -> None:
+        if A_cone is not None:
+            prog.AddLorentzConeConstraint(A_cone, np.array([self.v_max, 0.0, 0.0]), u)
 
     @staticmethod
     def _add_box(prog, u):
@@ -266,7 +296,7 @@ class CbfQp:
                 np.hstack([np.zeros((n, 2)), np.eye(n)]), np.full(n, -np.inf), self._no_upper,
                 self._relaxed_vars)
             self.relaxed.AddBoundingBoxConstraint(0.0, np.inf, slack)
-        self.relaxed.AddLorentzConeConstraint(A_cone, np.array([self.v_max, 0.0, 0.0]), self._ur)
+        self._add_cone(self.relaxed, self._ur, A_cone)
         self._relaxed_box = self._add_box(self.relaxed, self._ur) if wheel_box else None
         self._eye_n = np.eye(n)
 
@@ -278,21 +308,24 @@ class CbfQp:
 
     def within_limits(self, u, box):
         """u moved onto the cone and the box when it is within VERIFY_TOL_MPS of them, else
-        None."""
-        if not math.isfinite(u[0] + u[1]):
+        None. (Plain floats: this runs after every solve, and numpy costs 9 us here.)"""
+        ux, uy = float(u[0]), float(u[1])
+        if not math.isfinite(ux + uy):
             return None
-        speed = math.hypot(u[0], u[1])
+        speed = math.hypot(ux, uy)
         if speed > self.v_max + VERIFY_TOL_MPS:
             return None
         if speed > self.v_max:
-            u = u * (self.v_max / speed)
+            ux, uy = ux * (self.v_max / speed), uy * (self.v_max / speed)
         if box is not None:
-            Rt, lo, hi = box
-            w = Rt @ u
-            if np.any(w < lo - VERIFY_TOL_MPS) or np.any(w > hi + VERIFY_TOL_MPS):
+            (r00, r01, r10, r11), (lo0, lo1), (hi0, hi1) = _box_floats(box)
+            w0, w1 = r00 * ux + r01 * uy, r10 * ux + r11 * uy
+            if (w0 < lo0 - VERIFY_TOL_MPS or w1 < lo1 - VERIFY_TOL_MPS
+                    or w0 > hi0 + VERIFY_TOL_MPS or w1 > hi1 + VERIFY_TOL_MPS):
                 return None
-            u = Rt.T @ np.clip(w, lo, hi)
-        return u
+            w0, w1 = min(hi0, max(lo0, w0)), min(hi1, max(lo1, w1))
+            ux, uy = r00 * w0 + r10 * w1, r01 * w0 + r11 * w1
+        return np.array([ux, uy])
 
     def _first_verified(self, prog, accept):
         """The first solver's answer that ``accept`` keeps (it returns None to reject). A
@@ -321,24 +354,41 @@ class CbfQp:
 
         def accept(x):
             u = self.within_limits(x, box)
-            if u is None or (len(b) and float(np.max(b - A @ u)) > VERIFY_TOL_MPS):
+            if u is None or (len(b) and float((b - A @ u).max()) > VERIFY_TOL_MPS):
                 return None
             return u
         u = self._first_verified(self.prog, accept)
         return u, (QpStatus.SOLVED if u is not None else QpStatus.FALLBACK_BRAKE)
 
-    def solve_relaxed(self, u_nom, A, b, box=None):
-        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (None, FALLBACK_BRAKE)."""
+    def solve_relaxed(self, u_nom, A, b, box=None, slack_weights=None):
+        """The least-violation fallback: (u, FALLBACK_ESCAPE), or (None, FALLBACK_BRAKE).
+        ``slack_weights`` (n,) replace RELAXED_SLACK_WEIGHT on each row's slack."""
         q = np.zeros(len(self._relaxed_vars))
         q[:2] = -np.asarray(u_nom, float)
-        self._relaxed_cost.evaluator().UpdateCoefficients(self._relaxed_Q, q, 0.0,
-                                                          is_convex=True)
+        Q = self._relaxed_Q
+        if slack_weights is not None:
+            Q = Q.copy()
+            Q[2:, 2:] = np.diag(_valid_weights(slack_weights, len(b)))
+        self._relaxed_cost.evaluator().UpdateCoefficients(Q, q, 0.0, is_convex=True)
         if self._relaxed_rows is not None:
             self._relaxed_rows.evaluator().UpdateCoefficients(
                 np.hstack([A, self._eye_n]), b, self._no_upper)
         self._set_box(self._relaxed_box, box)
         u = self._first_verified(self.relaxed, lambda x: self.within_limits(x[:2], box))
         return u, (QpStatus.FALLBACK_ESCAPE if u is not None else QpStatus.FALLBACK_BRAKE)
+
+
+def _valid_weights(weights, n: int) -> np.ndarray:
+    w = np.asarray(weights, float).reshape(-1)
+    if w.shape != (n,) or not np.all(np.isfinite(w) & (w > 0.0)):
+        raise ValueError(f"slack_weights must be {n} finite numbers > 0, got {weights!r}")
+    return w
+
+
+def _box_floats(box):
+    """((R^T row-major), lo, hi) of a box as float lists."""
+    return (np.asarray(box[0], float).ravel().tolist(), np.asarray(box[1], float).tolist(),
+            np.asarray(box[2], float).tolist())
 
 
 def _brake(box):
@@ -349,7 +399,8 @@ def _brake(box):
     return Rt.T @ np.clip(np.zeros(2), lo, hi)
 
 
-def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box=None):
+def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box=None,
+                 slack_weights=None):
     """The safe velocity and its status; never NaN.
 
     Each row is scaled to a unit normal (the same constraint in m/s): unscaled
@@ -357,6 +408,8 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     feasible states. When u_nom satisfies every row it is the optimum, and the
     solver is skipped; with a box, the same holds for u_nom clipped to the box.
     ``box`` is (R(psi)^T, lo, hi) for a CbfQp with a wheel box (see wheel_box), else None.
+    ``slack_weights`` weigh each row's slack in the relaxed fallback (escape_slack_weights):
+    an array, or a function that returns one, called only when the fallback runs.
     """
     u_nom = np.asarray(u_nom, float)
     ux, uy = float(u_nom[0]), float(u_nom[1])
@@ -367,7 +420,8 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     # overflow, which only absurd inputs reach).
     total = sum(ax + ay + b_j for ax, ay, b_j in rows) + ux + uy + alpha
     if box is not None:
-        total += float(np.sum(box[0]) + np.sum(box[1]) + np.sum(box[2]))
+        (r00, r01, r10, r11), (lo0, lo1), (hi0, hi1) = _box_floats(box)
+        total += r00 + r01 + r10 + r11 + lo0 + lo1 + hi0 + hi1
     if not math.isfinite(total):
         return np.zeros(2), QpStatus.BAD_INPUT
     if box is None:
@@ -379,12 +433,12 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     else:
         # The cost is rotation invariant, so over the box alone the optimum is u_nom clipped
         # in body coordinates; where that point meets every row and the cone it is the optimum.
-        Rt, lo, hi = box
-        u = Rt.T @ np.clip(Rt @ u_nom, lo, hi)
-        cx, cy = float(u[0]), float(u[1])
+        w0 = min(hi0, max(lo0, r00 * ux + r01 * uy))
+        w1 = min(hi1, max(lo1, r10 * ux + r11 * uy))
+        cx, cy = r00 * w0 + r10 * w1, r01 * w0 + r11 * w1   # R w, R = (R^T)^T
         if math.hypot(cx, cy) <= qp.v_max * (1.0 + 1e-9) and all(ax * cx + ay * cy >= b_j
                                                                   for ax, ay, b_j in rows):
-            return u, QpStatus.SOLVED
+            return np.array([cx, cy]), QpStatus.SOLVED
     scaled = []
     for ax, ay, b_j in rows:
         norm = math.hypot(ax, ay)
@@ -401,7 +455,8 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     A, b = scaled_rows[:, :2], scaled_rows[:, 2]
     u, status = qp.solve(u_nom, A, b, box)
     if u is None:
-        u, status = qp.solve_relaxed(u_nom, A, b, box)
+        weights = slack_weights() if callable(slack_weights) else slack_weights
+        u, status = qp.solve_relaxed(u_nom, A, b, box, weights)
     if u is None:
         u = _brake(box)
     return u, status
@@ -429,6 +484,7 @@ class CbfQpController(LeafSystem):
         super().__init__()
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
+        self._radii_body = (radii + robot_radius).tolist()
         self._lookahead = float(lookahead)
         self._use_obstacle_velocity = use_obstacle_velocity
         self._limits = None
@@ -441,7 +497,9 @@ class CbfQpController(LeafSystem):
             # |v| is capped by both speed limits; the cone then only encloses the box.
             self._limits = dc.replace(wheel_limits, v_max=min(wheel_limits.v_max, v_max))
             cone = math.hypot(self._limits.v_max, self._lookahead * self._limits.omega_max)
-        self._qp = CbfQp(len(radii), cone, wheel_box=self._limits is not None)
+        # The executable box lies inside this cone: the programs leave the cone out.
+        self._qp = CbfQp(len(radii), cone, wheel_box=self._limits is not None,
+                         lorentz_cone=self._limits is None)
         self._state = self.DeclareVectorInputPort("robot_state", 3)
         self._obstacles = self.DeclareVectorInputPort("obstacle_states", OBSTACLE_STATE_SIZE * len(radii))
         self._u_nom = self.DeclareVectorInputPort("u_nom", 2)
@@ -516,8 +574,13 @@ class CbfQpController(LeafSystem):
                 lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
                 box = (np.array([[c, s], [-s, c]]), lo, hi)
         u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum,
-                                 alpha, box)
+                                 alpha, box, lambda: self._escape_weights(x, centers))
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
+
+    def _escape_weights(self, x, centers) -> np.ndarray:
+        """escape_slack_weights from the base's own clearances (its centre, not p_l)."""
+        d = np.hypot(centers[:, 0] - x[0], centers[:, 1] - x[1])
+        return escape_slack_weights(d - self._radii_body)
 
     def _calc_v_bounds(self, context, output: BasicVector):
         x = self._state.Eval(context)

@@ -1,0 +1,150 @@
+"""The escape's priorities (slack weights from the base's clearance) and the executable
+programs without the Lorentz cone."""
+
+import numpy as np
+import pytest
+from qp_reference import random_state, random_wheel_state
+
+from alphaadj_drake.params import AlphaAdjParams
+from alphaadj_drake.systems.cbf_qp_controller import (
+    ESCAPE_CLEARANCE_FLOOR,
+    ESCAPE_CLEARANCE_REF,
+    RELAXED_SLACK_WEIGHT,
+    CbfQp,
+    CbfQpController,
+    QpStatus,
+    cbf_constraints,
+    escape_slack_weights,
+    solve_cbf_qp,
+)
+from alphaadj_drake.systems.obstacle_source import pack_obstacle_states
+
+V_MAX = 0.5
+W = RELAXED_SLACK_WEIGHT
+
+
+def test_slack_weights_grow_with_the_inverse_square_of_the_clearance_within_the_reference():
+    ref, floor = ESCAPE_CLEARANCE_REF, ESCAPE_CLEARANCE_FLOOR
+    c = [2.0, ref, ref / 2, ref / 3, floor, floor / 2, 0.0, -0.1, np.nan]
+    np.testing.assert_allclose(escape_slack_weights(c), [
+        W, W, 4 * W, 9 * W, W * (ref / floor) ** 2, W * (ref / floor) ** 2,
+        W * (ref / floor) ** 2, W * (ref / floor) ** 2, W * (ref / floor) ** 2])
+    np.testing.assert_allclose(escape_slack_weights([0.1], reference=0.2, floor=0.01), [4 * W])
+    assert escape_slack_weights([]).shape == (0,)
+
+
+def test_weighted_relaxed_program_is_the_exact_weighted_least_violation():
+    # u_x >= 0.3 and u_x <= -0.3 with weights w1, w2: u_x minimises
+    # (u_x - n_x)^2 + w1 (0.3 - u_x)^2 + w2 (0.3 + u_x)^2, n_y is free.
+    qp = CbfQp(2, V_MAX)
+    A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([0.3, 0.3])
+    u_nom = np.array([0.1, 0.2])
+    for w1, w2 in [(W, W), (9 * W, W), (W, 4 * W)]:
+        u, status = qp.solve_relaxed(u_nom, A, b, slack_weights=[w1, w2])
+        assert status == QpStatus.FALLBACK_ESCAPE
+        expected = (u_nom[0] + 0.3 * w1 - 0.3 * w2) / (1 + w1 + w2)
+        # The relaxed program keeps Clarabel's default gaps (see CbfQp): 1e-5 m/s.
+        np.testing.assert_allclose(u, [expected, u_nom[1]], atol=1e-5)
+    # Later solves without weights are the uniform program again.
+    u, _ = qp.solve_relaxed(u_nom, A, b)
+    np.testing.assert_allclose(u, [u_nom[0] / (1 + 2 * W), u_nom[1]], atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [[W], [W, -1.0], [W, np.nan], [W, 0.0], [W, np.inf]])
+def test_bad_slack_weights_are_refused_by_name(bad):
+    qp = CbfQp(2, V_MAX)
+    with pytest.raises(ValueError, match="^slack_weights must be 2 finite numbers > 0"):
+        qp.solve_relaxed([0.0, 0.0], np.array([[1.0, 0.0], [-1.0, 0.0]]),
+                         np.array([0.3, 0.3]), slack_weights=bad)
+
+
+def test_weights_are_computed_only_when_the_fallback_runs():
+    qp = CbfQp(2, V_MAX)
+    calls = []
+
+    def weights():
+        calls.append(1)
+        return [W, W]
+    still = np.zeros((2, 2))
+    # Obstacles far off: u_nom is feasible, no solve at all.
+    centers = np.array([[5.0, 0.0], [-5.0, 0.0]])
+    _, status = solve_cbf_qp(qp, np.zeros(2), [0.3, 0.0], centers, still, 0.8, 1.0,
+                             slack_weights=weights)
+    assert status == QpStatus.SOLVED and calls == []
+    # Inside both padded discs, closing: infeasible, the relaxed program asks once.
+    closing = np.array([[-0.6, 0.0], [0.6, 0.0]])
+    _, status = solve_cbf_qp(qp, np.zeros(2), [0.3, 0.0], np.array([[0.9, 0.0], [-0.9, 0.0]]),
+                             closing, 1.0, 1.0, slack_weights=weights)
+    assert status == QpStatus.FALLBACK_ESCAPE and calls == [1]
+
+
+def _squeezed(near_gap, far_gap, closing=0.3):
+    """The controller in the paper's heading mode (no box), between two cylinders closing
+    along y, their surfaces ``near_gap`` (at +y) and ``far_gap`` (at -y) from the base's
+    disc: no velocity meets both barriers. Returns u_safe, the status and, per obstacle, the
+    clearance and the unit row's demand b_j (rows -u_y >= b_near, u_y >= b_far)."""
+    params = AlphaAdjParams()
+    params.unicycle.mode = "heading"
+    r, r_robot, alpha = 0.3, params.robot.radius, 1.0
+    sys = CbfQpController.from_params([r, r], params)
+    ctx = sys.CreateDefaultContext()
+    centers = np.array([[0.0, r + r_robot + near_gap], [0.0, -(r + r_robot + far_gap)]])
+    velocities = np.array([[0.0, -closing], [0.0, closing]])
+    sys.GetInputPort("robot_state").FixValue(ctx, [0.0, 0.0, 0.0])
+    sys.GetInputPort("obstacle_states").FixValue(ctx, pack_obstacle_states(centers, velocities))
+    sys.GetInputPort("u_nom").FixValue(ctx, [0.1, 0.0])
+    sys.GetInputPort("alpha_final").FixValue(ctx, [alpha])
+    A, b = cbf_constraints(np.zeros(2), centers, velocities,
+                           r + r_robot + params.cbf.padding, alpha)
+    demand = b / np.linalg.norm(A, axis=1)
+    clearance = np.array([near_gap, far_gap])
+    return (sys.GetOutputPort("u_safe").Eval(ctx), sys.GetOutputPort("qp_status").Eval(ctx)[0],
+            clearance, demand)
+
+
+def _weighted_least_violation(w, demand):
+    # min u_y^2 + w_near (b_near + u_y)^2 + w_far (b_far - u_y)^2, both rows violated.
+    return (w[1] * demand[1] - w[0] * demand[0]) / (1.0 + w[0] + w[1])
+
+
+@pytest.mark.parametrize("near_gap, far_gap", [(0.02, 0.08), (0.01, 0.14), (0.04, 0.3)])
+def test_a_squeezed_escape_gives_up_the_barrier_of_the_obstacle_further_from_contact(
+        near_gap, far_gap):
+    # The controller weighs each slack by the base's own clearance: the escape keeps the
+    # near barrier better than uniform weights would, exactly as the weighted program says.
+    u, status, clearance, demand = _squeezed(near_gap, far_gap)
+    assert status == QpStatus.FALLBACK_ESCAPE
+    weighted = _weighted_least_violation(escape_slack_weights(clearance), demand)
+    uniform = _weighted_least_violation([W, W], demand)
+    assert u[0] == pytest.approx(0.1, abs=1e-5)
+    assert u[1] == pytest.approx(weighted, abs=1e-5)
+    assert weighted < uniform - 0.01       # further from the near obstacle than uniform
+    violation = np.array([demand[0] + u[1], demand[1] - u[1]])
+    assert violation[0] < violation[1]
+
+
+def test_executable_programs_have_no_cone_and_the_same_answers():
+    # The executable box lies inside the controller's cone, so the programs leave it out; on
+    # random wheel states the answers are those of the programs with the cone.
+    params = AlphaAdjParams()
+    sys = CbfQpController.from_params([0.3] * 4, params)
+    qp = sys._qp
+    assert not qp.prog.lorentz_cone_constraints() and not qp.relaxed.lorentz_cone_constraints()
+    with_cone = CbfQp(4, qp.v_max, wheel_box=True)
+    assert len(with_cone.prog.lorentz_cone_constraints()) == 1
+    rng = np.random.default_rng(7)
+    solved = 0
+    for _ in range(1000):
+        p, u_nom, c, v, r, alpha = random_state(rng, 4)
+        box = random_wheel_state(rng, sys._limits, params.unicycle.lookahead)[2]
+        u1, s1 = solve_cbf_qp(qp, p, u_nom, c, v, r, alpha, box)
+        u2, s2 = solve_cbf_qp(with_cone, p, u_nom, c, v, r, alpha, box)
+        assert s1 == s2
+        np.testing.assert_allclose(u1, u2, atol=1e-6)
+        solved += qp.last_solver != 0
+    assert solved >= 80
+
+
+def test_a_program_without_cone_needs_the_box():
+    with pytest.raises(ValueError, match="lorentz_cone=False needs wheel_box=True"):
+        CbfQp(1, V_MAX, lorentz_cone=False)
