@@ -14,9 +14,9 @@ fallback is the relaxed program, built once beside the first: each barrier row
 gets a slack s_j >= 0, so u violates the barriers as little as it can, all
 obstacles at once, while the cone and the wheel box stay hard. The controller
 weighs each slack by the inverse square of the base's clearance to that obstacle
-(escape_slack_weights): squeezed, the escape gives up the barrier of the obstacle
-furthest from contact first (uniform weights grazed 11 of 645 Monte-Carlo layouts
-without a faster mover; see docs/DESIGN_NOTES.md). A degenerate row (zero distance) or a failed relaxed solve
+once it is within one padding of contact (escape_slack_weights): squeezed, the
+escape gives up the barrier of the obstacle furthest from contact first (see
+docs/DESIGN_NOTES.md). A degenerate row (zero distance) or a failed relaxed solve
 brakes. Non-finite inputs never produce NaN: they brake and report BAD_INPUT.
 
 The executable mode (``wheel_limits``) makes the commanded (v, omega) keep the
@@ -58,9 +58,9 @@ from alphaadj_drake.systems.obstacle_source import (
 )
 
 RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
-# The controller weighs each slack by (ESCAPE_CLEARANCE_REF / clearance_j)^2, the base's own
-# clearance to obstacle j floored at ESCAPE_CLEARANCE_FLOOR: the escape gives up the barrier
-# of the obstacle that is furthest from contact first (see escape_slack_weights).
+# The controller weighs each slack by max(1, (ESCAPE_CLEARANCE_REF / clearance_j)^2), the
+# base's own clearance to obstacle j floored at ESCAPE_CLEARANCE_FLOOR: the escape gives up
+# the barrier of the obstacle that is furthest from contact first (escape_slack_weights).
 ESCAPE_CLEARANCE_REF = 0.15     # m: nearer than this (one padding) to contact, a slack weighs more
 ESCAPE_CLEARANCE_FLOOR = 0.005  # m: the weight stops growing 5 mm from contact (900x at most)
 VERIFY_TOL_MPS = 1e-6        # how far an accepted answer may miss a unit row, the cone or the box
