@@ -13,6 +13,8 @@ import signal
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Optional
 
+import psutil
+
 WORKER_DIED = "worker process died (twice)"
 # A rollout leaves up to about 35 MB behind in its process (a warehouse scene's diagram is
 # never freed; the toy one leaks 3 MB), so a pool is replaced after tasks_per_worker() items
@@ -25,17 +27,10 @@ MIN_TASKS_PER_WORKER = 20
 
 
 def available_memory_mb() -> Optional[float]:
-    """MemAvailable from /proc/meminfo (Linux), else free physical pages; None if unknown."""
+    """The memory available to new processes (psutil's ``available``), MB; None if unknown."""
     try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) / 1024.0
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20
-    except (AttributeError, OSError, ValueError):
+        return psutil.virtual_memory().available / 2**20
+    except (OSError, RuntimeError, AttributeError):   # psutil's errors on odd platforms
         return None
 
 
