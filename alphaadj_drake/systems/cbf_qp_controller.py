@@ -165,9 +165,8 @@ def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
     if not math.isfinite(psi):
         return math.nan, math.nan
     c, s = math.cos(psi), math.sin(psi)
-    alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
-    rows = barrier_rows(p, centers, velocities, radii_sum, alpha_c)
-    if not math.isfinite(sum(ax + ay + b for ax, ay, b in rows) + c + s + lo_lim + hi_lim):
+    rows = _finite_rows(p, centers, velocities, radii_sum, alpha, c + s + lo_lim + hi_lim)
+    if rows is None:
         return math.nan, math.nan
     lo, hi, ks, bs = lo_lim, hi_lim, [], []
     radii = per_obstacle(radii_sum, len(rows))
@@ -207,6 +206,17 @@ def escape_slack_weights(clearances, reference: float = ESCAPE_CLEARANCE_REF,
     c = np.asarray(clearances, float).reshape(-1)
     c = np.where(np.isnan(c), floor, np.clip(c, floor, reference))
     return RELAXED_SLACK_WEIGHT * (reference / c) ** 2
+
+
+def _finite_rows(p, centers, velocities, radii_sum, alpha, extra: float):
+    """barrier_rows with a negative alpha read as 0, or None when a row or ``extra`` (a sum of
+    the caller's other inputs) is not finite. A sum is finite only if every term is: a NaN or
+    an inf anywhere poisons it, and so does an overflow, which only absurd inputs reach."""
+    alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
+    rows = barrier_rows(p, centers, velocities, radii_sum, alpha_c)
+    if not math.isfinite(sum(ax + ay + b for ax, ay, b in rows) + extra):
+        return None
+    return rows
 
 
 def _least_worst_violation(k, b, lo, hi) -> float:
@@ -414,15 +424,12 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     u_nom = np.asarray(u_nom, float)
     ux, uy = float(u_nom[0]), float(u_nom[1])
     qp.last_solver = QpSolver.NONE
-    alpha_c = alpha if not alpha < 0.0 else 0.0  # max(0, alpha) would turn NaN into 0
-    rows = barrier_rows(p, centers, velocities, radii_sum, alpha_c)
-    # A sum is finite only if every term is (a NaN or an inf anywhere poisons it; so does an
-    # overflow, which only absurd inputs reach).
-    total = sum(ax + ay + b_j for ax, ay, b_j in rows) + ux + uy + alpha
+    extra = ux + uy + alpha
     if box is not None:
         (r00, r01, r10, r11), (lo0, lo1), (hi0, hi1) = _box_floats(box)
-        total += r00 + r01 + r10 + r11 + lo0 + lo1 + hi0 + hi1
-    if not math.isfinite(total):
+        extra += r00 + r01 + r10 + r11 + lo0 + lo1 + hi0 + hi1
+    rows = _finite_rows(p, centers, velocities, radii_sum, alpha, extra)
+    if rows is None:
         return np.zeros(2), QpStatus.BAD_INPUT
     if box is None:
         speed_nom = math.hypot(ux, uy)
