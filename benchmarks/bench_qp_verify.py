@@ -3,7 +3,7 @@
     python3 benchmarks/bench_qp_verify.py [--states 10000] [--seed 0]
 
 Three programs, each on --states random states (tests/qp_reference.random_state, 1-20
-obstacles): the paper's (cone only), the executable mode's (cone and wheel box), and the
+obstacles): the paper's (cone only), the executable mode's (wheel box, no cone: it lies inside), and the
 paper's with Clarabel stalled (max_iter 2, as when it stops at its iteration limit) so that
 every solve goes to SCS. Prints per program: how many states the exact solver finds feasible,
 the false fallbacks (feasible, yet not SOLVED: goal 0), the largest error against the exact
@@ -52,7 +52,10 @@ def run(label: str, states: int, seed: int, *, executable: bool = False,
     limits = WheelLimits(min(r.v_max, v_max), r.omega_max, r.accel_max, r.yaw_accel_max)
     cone = np.hypot(limits.v_max, lookahead * limits.omega_max) if executable else v_max
     rng = np.random.default_rng(seed)
-    qps = {n: CbfQp(n, cone, wheel_box=executable, clarabel_options=clarabel_options)
+    # As CbfQpController builds them: the executable programs leave out the cone (the box lies
+    # inside it); the exact solver still gets the cone.
+    qps = {n: CbfQp(n, cone, wheel_box=executable, lorentz_cone=not executable,
+                    clarabel_options=clarabel_options)
            for n in OBSTACLE_COUNTS}
     stats = collections.Counter()
     infeasible_status = collections.Counter()
@@ -116,7 +119,7 @@ def main(argv=None) -> int:
     if args.states < 1:
         ap.error("--states must be >= 1")
     results = [run("paper's program (cone)", args.states, args.seed),
-               run("executable mode (cone and wheel box)", args.states, args.seed + 1,
+               run("executable mode (wheel box; the cone only in the exact solver)", args.states, args.seed + 1,
                    executable=True),
                run("Clarabel stalled (max_iter 2): SCS answers", args.states, args.seed + 2,
                    clarabel_options={"max_iter": 2})]
