@@ -148,3 +148,32 @@ def test_executable_programs_have_no_cone_and_the_same_answers():
 def test_a_program_without_cone_needs_the_box():
     with pytest.raises(ValueError, match="lorentz_cone=False needs wheel_box=True"):
         CbfQp(1, V_MAX, lorentz_cone=False)
+
+
+def test_the_controller_weighs_by_the_clearance_of_the_base_not_of_the_look_ahead_point(
+        monkeypatch):
+    # The executable default guards p + l h; the weights must come from the base's centre.
+    import alphaadj_drake.systems.cbf_qp_controller as cbf
+    seen = []
+
+    def recording(qp, p, u_nom, c, v, radii, alpha, box=None, slack_weights=None):
+        seen.append(slack_weights)
+        return solve_cbf_qp(qp, p, u_nom, c, v, radii, alpha, box, slack_weights)
+    monkeypatch.setattr(cbf, "solve_cbf_qp", recording)
+    params = AlphaAdjParams()
+    r, r_robot = 0.3, params.robot.radius
+    sys = CbfQpController.from_params([r, r], params)
+    ctx = sys.CreateDefaultContext()
+    centers = np.array([[0.75, 0.0], [-0.8, 0.4]])   # ahead (the look-ahead side) and behind
+    sys.GetInputPort("robot_state").FixValue(ctx, [0.0, 0.0, 0.0])
+    sys.GetInputPort("velocity").FixValue(ctx, [0.0, 0.0])
+    sys.GetInputPort("obstacle_states").FixValue(
+        ctx, pack_obstacle_states(centers, np.zeros((2, 2))))
+    sys.GetInputPort("u_nom").FixValue(ctx, [0.3, 0.0])
+    sys.GetInputPort("alpha_final").FixValue(ctx, [1.0])
+    sys.GetOutputPort("u_safe").Eval(ctx)
+    assert len(seen) == 1 and callable(seen[0])
+    centre_clearance = np.hypot(centers[:, 0], centers[:, 1]) - r - r_robot
+    np.testing.assert_allclose(seen[0](), escape_slack_weights(centre_clearance))
+    ahead = np.hypot(centers[:, 0] - params.unicycle.lookahead, centers[:, 1]) - r - r_robot
+    assert not np.allclose(escape_slack_weights(ahead), escape_slack_weights(centre_clearance))
