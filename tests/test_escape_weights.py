@@ -39,12 +39,15 @@ def test_weighted_relaxed_program_is_the_exact_weighted_least_violation():
     qp = CbfQp(2, V_MAX)
     A, b = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([0.3, 0.3])
     u_nom = np.array([0.1, 0.2])
-    for w1, w2 in [(W, W), (9 * W, W), (W, 4 * W)]:
+    top = escape_slack_weights([0.0])[0]   # the largest weight, 900 W
+    for (w1, w2), tol in [((W, W), 1e-5), ((9 * W, W), 1e-5), ((W, 4 * W), 1e-5),
+                          ((top, W), 1e-4), ((top, 400 * W), 1e-4)]:
         u, status = qp.solve_relaxed(u_nom, A, b, slack_weights=[w1, w2])
         assert status == QpStatus.FALLBACK_ESCAPE
         expected = (u_nom[0] + 0.3 * w1 - 0.3 * w2) / (1 + w1 + w2)
-        # The relaxed program keeps Clarabel's default gaps (see CbfQp): 1e-5 m/s.
-        np.testing.assert_allclose(u, [expected, u_nom[1]], atol=1e-5)
+        # The relaxed program keeps Clarabel's default gaps (see CbfQp): 1e-5 m/s, and about
+        # 5e-5 at the largest weights.
+        np.testing.assert_allclose(u, [expected, u_nom[1]], atol=tol)
     # Later solves without weights are the uniform program again.
     u, _ = qp.solve_relaxed(u_nom, A, b)
     np.testing.assert_allclose(u, [u_nom[0] / (1 + 2 * W), u_nom[1]], atol=1e-5)
@@ -71,6 +74,10 @@ def test_weights_are_computed_only_when_the_fallback_runs():
     _, status = solve_cbf_qp(qp, np.zeros(2), [0.3, 0.0], centers, still, 0.8, 1.0,
                              slack_weights=weights)
     assert status == QpStatus.SOLVED and calls == []
+    # A static obstacle ahead that binds: the QP solves, the fallback does not run.
+    _, status = solve_cbf_qp(qp, np.zeros(2), [0.3, 0.0], np.array([[1.5, 0.0], [-5.0, 0.0]]),
+                             still, 0.8, 0.1, slack_weights=weights)
+    assert status == QpStatus.SOLVED and qp.last_solver != 0 and calls == []
     # Inside both padded discs, closing: infeasible, the relaxed program asks once.
     closing = np.array([[-0.6, 0.0], [0.6, 0.0]])
     _, status = solve_cbf_qp(qp, np.zeros(2), [0.3, 0.0], np.array([[0.9, 0.0], [-0.9, 0.0]]),
@@ -145,9 +152,38 @@ def test_executable_programs_have_no_cone_and_the_same_answers():
     assert solved >= 80
 
 
-def test_a_program_without_cone_needs_the_box():
+def test_a_program_without_cone_needs_the_box_and_a_box_inside_the_cone():
     with pytest.raises(ValueError, match="lorentz_cone=False needs wheel_box=True"):
         CbfQp(1, V_MAX, lorentz_cone=False)
+    qp = CbfQp(1, V_MAX, wheel_box=True, lorentz_cone=False)
+    psi = 0.7
+    Rt = np.array([[np.cos(psi), np.sin(psi)], [-np.sin(psi), np.cos(psi)]])
+    far, ahead = np.array([[5.0, 5.0]]), np.zeros((1, 2))
+    inside = (Rt, np.array([-0.4, -0.2]), np.array([0.4, 0.2]))   # corner 0.447 <= 0.5
+    u, status = solve_cbf_qp(qp, np.zeros(2), [0.6, 0.0], far, ahead, 0.8, 1.0, inside)
+    assert status == QpStatus.SOLVED and np.hypot(*u) <= V_MAX
+    outside = (Rt, np.array([-0.4, -0.4]), np.array([0.4, 0.4]))  # corner 0.566 > 0.5
+    with pytest.raises(ValueError, match="needs a box inside the cone"):
+        qp.solve([0.6, 0.0], np.array([[1.0, 0.0]]), np.array([-1.0]), outside)
+
+
+@pytest.mark.parametrize("reference, floor", [(0.0, 0.005), (0.1, 0.2), (0.15, 0.0),
+                                              (np.nan, 0.005), (0.15, -1.0)])
+def test_bad_escape_references_are_refused(reference, floor):
+    with pytest.raises(ValueError, match="escape_slack_weights needs 0 < floor <= reference"):
+        escape_slack_weights([0.1], reference, floor)
+
+
+def test_the_escape_reference_follows_the_padding():
+    params = AlphaAdjParams()
+    params.cbf.padding = 0.3
+    assert CbfQpController.from_params([0.3], params)._escape_reference == 0.3
+    params.cbf.padding = 0.0        # no zone of priority: the floor, every slack weighs W
+    sys = CbfQpController.from_params([0.3], params)
+    np.testing.assert_allclose(escape_slack_weights([0.001, 1.0], sys._escape_reference),
+                               [W, W])
+    with pytest.raises(ValueError, match="escape_slack_weights needs"):
+        CbfQpController([0.3], 0.3, 0.15, 0.5, escape_reference=0.0)
 
 
 def test_the_controller_weighs_by_the_clearance_of_the_base_not_of_the_look_ahead_point(

@@ -88,8 +88,8 @@ def test_obstacles_closing_from_both_sides_take_a_logged_fallback_never_nan(meth
     fallback = np.isin(status, [QpStatus.FALLBACK_BRAKE, QpStatus.FALLBACK_ESCAPE])
     assert fallback.any(), "the squeeze makes the QP infeasible"
     assert m["qp_fallback_steps"] == int(np.sum(status != QpStatus.SOLVED)) >= int(fallback.sum())
-    # An escape fallback drives at v_max along the summed normals (here: out along +-x);
-    # with the wheel box, as fast as one step's acceleration reaches.
+    # In the paper's mode the escape drives at v_max (violation outweighs the deviation from
+    # u_nom); with the wheel box, no faster than one step's acceleration reaches.
     escape = status == QpStatus.FALLBACK_ESCAPE
     assert escape.any()
     speed = np.hypot(t["u_safe_x"], t["u_safe_y"])[escape]

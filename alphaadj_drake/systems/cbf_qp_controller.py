@@ -2,19 +2,23 @@
 
     min_u 1/2 ||u - u_nom||^2
     s.t.  2 (p - c_j)^T (u - c_dot_j) >= -alpha h_j     for every obstacle j
-          ||u|| <= v_max                                  (a Lorentz cone)
+          ||u|| <= v_max                                  (a Lorentz cone; left out where
+                                                           the box lies inside it)
           lo <= R(psi)^T u <= hi                          (the wheel box, executable mode only)
 
 Both programs take the rows scaled to unit normals (approach speeds, m/s). Every
 answer is checked: its solver must report full accuracy, and it must meet each
 row, the cone and the box within VERIFY_TOL_MPS. Clarabel solves first; when it
 fails or its answer fails the check, SCS (bundled with Drake, no licence) solves
-the same program, and only when both fail does the controller fall back. The
+the same program, and only when both fail, or Clarabel certifies infeasibility,
+does the controller fall back. The
 fallback is the relaxed program, built once beside the first: each barrier row
 gets a slack s_j >= 0, so u violates the barriers as little as it can, all
-obstacles at once, while the cone and the wheel box stay hard. The controller
-weighs each slack by the inverse square of the base's clearance to that obstacle
-once it is within one padding of contact (escape_slack_weights): squeezed, the
+obstacles at once, while the speed limits (the cone, or the wheel box) stay hard.
+The controller weighs each slack by the inverse square of the base's clearance to
+that obstacle once it is within cbf.padding (0.15 m) of contact
+(escape_slack_weights; Clarabel's default gaps leave the relaxed answer within
+about 5e-5 m/s of the weighted optimum at the largest weights): squeezed, the
 escape gives up the barrier of the obstacle furthest from contact first (see
 docs/DESIGN_NOTES.md). A degenerate row (zero distance) or a failed relaxed solve
 brakes. Non-finite inputs never produce NaN: they brake and report BAD_INPUT.
@@ -58,10 +62,11 @@ from alphaadj_drake.systems.obstacle_source import (
 )
 
 RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (m/s)^2 of deviation
-# The controller weighs each slack by max(1, (ESCAPE_CLEARANCE_REF / clearance_j)^2), the
-# base's own clearance to obstacle j floored at ESCAPE_CLEARANCE_FLOOR: the escape gives up
-# the barrier of the obstacle that is furthest from contact first (escape_slack_weights).
-ESCAPE_CLEARANCE_REF = 0.15     # m: nearer than this (one padding) to contact, a slack weighs more
+# The controller weighs each slack by max(1, (reference / clearance_j)^2), the base's own
+# clearance to obstacle j floored at ESCAPE_CLEARANCE_FLOOR: the escape gives up the barrier
+# of the obstacle that is furthest from contact first (escape_slack_weights). from_params
+# takes the reference from cbf.padding.
+ESCAPE_CLEARANCE_REF = 0.15     # m: nearer than this to contact, a slack weighs more
 ESCAPE_CLEARANCE_FLOOR = 0.005  # m: the weight stops growing 5 mm from contact (900x at most)
 VERIFY_TOL_MPS = 1e-6        # how far an accepted answer may miss a unit row, the cone or the box
 # Clarabel's default gap tolerance (1e-8) is loose against costs of 1e-8 (u_nom a hair outside
@@ -203,6 +208,9 @@ def escape_slack_weights(clearances, reference: float = ESCAPE_CLEARANCE_REF,
     (m, the robot's disc to the obstacle's). Within ``reference`` of contact, violating a
     barrier costs more the nearer its obstacle is; further out every row weighs
     RELAXED_SLACK_WEIGHT, as without weights. A NaN clearance counts as contact."""
+    if not (math.isfinite(reference) and math.isfinite(floor) and 0.0 < floor <= reference):
+        raise ValueError(f"escape_slack_weights needs 0 < floor <= reference, got "
+                         f"floor={floor!r}, reference={reference!r}")
     c = np.asarray(clearances, float).reshape(-1)
     c = np.where(np.isnan(c), floor, np.clip(c, floor, reference))
     return RELAXED_SLACK_WEIGHT * (reference / c) ** 2
@@ -266,6 +274,7 @@ class CbfQp:
             self._cbf = self.prog.AddLinearConstraint(
                 np.zeros((num_obstacles, 2)), np.full(num_obstacles, -np.inf),
                 np.full(num_obstacles, np.inf), self.u)
+        self._lorentz_cone = lorentz_cone
         A_cone = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) if lorentz_cone else None
         self._add_cone(self.prog, self.u, A_cone)
         self._box = self._add_box(self.prog, self.u) if wheel_box else None
@@ -314,11 +323,23 @@ class CbfQp:
         if binding is not None:
             if box is None:
                 raise ValueError("CbfQp built with wheel_box=True needs box=(R^T, lo, hi)")
+            if not self._lorentz_cone:
+                self._require_box_inside_cone(box)
             binding.evaluator().UpdateCoefficients(box[0], box[1], box[2])
 
+    def _require_box_inside_cone(self, box) -> None:
+        """Without the cone in the programs, the box must lie inside it (its farthest corner
+        within v_max; R^T is a rotation and keeps lengths), or every answer would fail the
+        check and the controller would brake."""
+        (lo0, lo1), (hi0, hi1) = np.asarray(box[1], float).tolist(), np.asarray(box[2], float).tolist()
+        corner = math.hypot(max(abs(lo0), abs(hi0)), max(abs(lo1), abs(hi1)))
+        if corner > self.v_max * (1.0 + 1e-9):
+            raise ValueError(f"CbfQp built with lorentz_cone=False needs a box inside the cone: "
+                             f"its farthest corner is {corner!r} m/s, v_max {self.v_max!r}")
+
     def within_limits(self, u, box):
-        """u moved onto the cone and the box when it is within VERIFY_TOL_MPS of them, else
-        None. (Plain floats: this runs after every solve, and numpy costs 9 us here.)"""
+        """A new array: u moved onto the cone and the box when it is within VERIFY_TOL_MPS of
+        them, else None. (Plain floats: this runs after every solve; numpy cost 9 us here.)"""
         ux, uy = float(u[0]), float(u[1])
         if not math.isfinite(ux + uy):
             return None
@@ -482,16 +503,21 @@ class CbfQpController(LeafSystem):
     ``speed_limits`` (the heading_safe mode, no look-ahead) it also reads ``velocity`` and
     outputs ``v_bounds``: heading_speed_bounds on the base's centre, the barrier
     ``safe_margin`` from contact, within one step's reach and the braking bound.
+    ``escape_reference`` (m) is the base's clearance within which the relaxed fallback weighs
+    a barrier's slack more (escape_slack_weights; from_params uses cbf.padding).
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
                  *, lookahead: float = 0.0, use_obstacle_velocity: bool = True,
                  wheel_limits: WheelLimits | None = None,
-                 speed_limits: WheelLimits | None = None, safe_margin: float = 0.0):
+                 speed_limits: WheelLimits | None = None, safe_margin: float = 0.0,
+                 escape_reference: float = ESCAPE_CLEARANCE_REF):
         super().__init__()
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
         self._radii_body = (radii + robot_radius).tolist()
+        escape_slack_weights([], escape_reference)   # refuses a bad reference here, not mid-run
+        self._escape_reference = float(escape_reference)
         self._lookahead = float(lookahead)
         self._use_obstacle_velocity = use_obstacle_velocity
         self._limits = None
@@ -557,7 +583,9 @@ class CbfQpController(LeafSystem):
         return cls(obstacle_radii, params.robot.radius, padding, params.cbf.v_max,
                    lookahead=lookahead, use_obstacle_velocity=params.cbf.use_obstacle_velocity,
                    wheel_limits=limits, speed_limits=speed_limits,
-                   safe_margin=params.unicycle.safe_margin if speed_limits is not None else 0.0)
+                   safe_margin=params.unicycle.safe_margin if speed_limits is not None else 0.0,
+                   # padding 0 leaves no zone of priority: every slack then weighs W
+                   escape_reference=max(params.cbf.padding, ESCAPE_CLEARANCE_FLOOR))
 
     def _obstacles_seen(self, context):
         """The obstacles' centres and the velocities the barrier uses (zero if it ignores them)."""
@@ -587,7 +615,7 @@ class CbfQpController(LeafSystem):
     def _escape_weights(self, x, centers) -> np.ndarray:
         """escape_slack_weights from the base's own clearances (its centre, not p_l)."""
         d = np.hypot(centers[:, 0] - x[0], centers[:, 1] - x[1])
-        return escape_slack_weights(d - self._radii_body)
+        return escape_slack_weights(d - self._radii_body, self._escape_reference)
 
     def _calc_v_bounds(self, context, output: BasicVector):
         x = self._state.Eval(context)
