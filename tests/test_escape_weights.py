@@ -61,6 +61,15 @@ def test_bad_slack_weights_are_refused_by_name(bad):
                          np.array([0.3, 0.3]), slack_weights=bad)
 
 
+def test_any_positive_slack_weights_are_taken():
+    # Below 1 the deviation from u_nom weighs more than the violation: still a valid program.
+    qp = CbfQp(2, V_MAX)
+    u, status = qp.solve_relaxed([0.1, 0.0], np.array([[1.0, 0.0], [-1.0, 0.0]]),
+                                 np.array([0.3, 0.3]), slack_weights=[0.5, 0.25])
+    assert status == QpStatus.FALLBACK_ESCAPE
+    np.testing.assert_allclose(u, [(0.1 + 0.15 - 0.075) / 1.75, 0.0], atol=1e-5)
+
+
 def test_weights_are_computed_only_when_the_fallback_runs():
     qp = CbfQp(2, V_MAX)
     calls = []
@@ -153,7 +162,9 @@ def test_executable_programs_have_no_cone_and_the_same_answers():
 
 
 def test_a_program_without_cone_needs_the_box_and_a_box_inside_the_cone():
-    with pytest.raises(ValueError, match="lorentz_cone=False needs wheel_box=True"):
+    with pytest.raises(ValueError, match="^CbfQp: without wheel_box the Lorentz cone is the "
+                                         "only speed limit: lorentz_cone=False needs "
+                                         "wheel_box=True$"):
         CbfQp(1, V_MAX, lorentz_cone=False)
     qp = CbfQp(1, V_MAX, wheel_box=True, lorentz_cone=False)
     psi = 0.7
@@ -162,9 +173,12 @@ def test_a_program_without_cone_needs_the_box_and_a_box_inside_the_cone():
     inside = (Rt, np.array([-0.4, -0.2]), np.array([0.4, 0.2]))   # corner 0.447 <= 0.5
     u, status = solve_cbf_qp(qp, np.zeros(2), [0.6, 0.0], far, ahead, 0.8, 1.0, inside)
     assert status == QpStatus.SOLVED and np.hypot(*u) <= V_MAX
-    outside = (Rt, np.array([-0.4, -0.4]), np.array([0.4, 0.4]))  # corner 0.566 > 0.5
-    with pytest.raises(ValueError, match="needs a box inside the cone"):
-        qp.solve([0.6, 0.0], np.array([[1.0, 0.0]]), np.array([-1.0]), outside)
+    rows = (np.array([[1.0, 0.0]]), np.array([-1.0]))
+    for lo, hi in [([-0.4, -0.4], [0.4, 0.4]),      # corner 0.566 > 0.5
+                   ([-0.45, -0.3], [0.1, 0.1]),     # the far corner is lo's: 0.54
+                   ([-0.1, -0.1], [0.3, 0.45])]:    # hi's: 0.54
+        with pytest.raises(ValueError, match="needs a box inside the cone"):
+            qp.solve([0.6, 0.0], *rows, (Rt, np.array(lo), np.array(hi)))
 
 
 @pytest.mark.parametrize("reference, floor", [(0.0, 0.005), (0.1, 0.2), (0.15, 0.0),
@@ -197,11 +211,15 @@ def test_the_controller_weighs_by_the_clearance_of_the_base_not_of_the_look_ahea
         return solve_cbf_qp(qp, p, u_nom, c, v, radii, alpha, box, slack_weights)
     monkeypatch.setattr(cbf, "solve_cbf_qp", recording)
     params = AlphaAdjParams()
+    params.cbf.padding = 0.3          # the reference follows it (0.15 by default)
     r, r_robot = 0.3, params.robot.radius
     sys = CbfQpController.from_params([r, r], params)
     ctx = sys.CreateDefaultContext()
-    centers = np.array([[0.75, 0.0], [-0.8, 0.4]])   # ahead (the look-ahead side) and behind
-    sys.GetInputPort("robot_state").FixValue(ctx, [0.0, 0.0, 0.0])
+    x = np.array([0.4, -0.3, 0.5])
+    heading = np.array([np.cos(x[2]), np.sin(x[2])])
+    # One obstacle ahead (on the look-ahead side), one behind and to the left.
+    centers = x[:2] + np.array([0.8 * heading, [-0.7, 0.5]])
+    sys.GetInputPort("robot_state").FixValue(ctx, x)
     sys.GetInputPort("velocity").FixValue(ctx, [0.0, 0.0])
     sys.GetInputPort("obstacle_states").FixValue(
         ctx, pack_obstacle_states(centers, np.zeros((2, 2))))
@@ -209,7 +227,10 @@ def test_the_controller_weighs_by_the_clearance_of_the_base_not_of_the_look_ahea
     sys.GetInputPort("alpha_final").FixValue(ctx, [1.0])
     sys.GetOutputPort("u_safe").Eval(ctx)
     assert len(seen) == 1 and callable(seen[0])
-    centre_clearance = np.hypot(centers[:, 0], centers[:, 1]) - r - r_robot
-    np.testing.assert_allclose(seen[0](), escape_slack_weights(centre_clearance))
-    ahead = np.hypot(centers[:, 0] - params.unicycle.lookahead, centers[:, 1]) - r - r_robot
-    assert not np.allclose(escape_slack_weights(ahead), escape_slack_weights(centre_clearance))
+    centre_clearance = np.linalg.norm(centers - x[:2], axis=1) - r - r_robot
+    np.testing.assert_allclose(seen[0](), escape_slack_weights(centre_clearance, 0.3))
+    assert not np.allclose(seen[0](), escape_slack_weights(centre_clearance))   # 0.15
+    p_l = x[:2] + params.unicycle.lookahead * heading
+    ahead = np.linalg.norm(centers - p_l, axis=1) - r - r_robot
+    assert not np.allclose(escape_slack_weights(ahead, 0.3),
+                           escape_slack_weights(centre_clearance, 0.3))

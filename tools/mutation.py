@@ -56,6 +56,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "systems/unicycle_command.py": _MATH,
     "systems/cbf_qp_controller.py": _MATH + (
         "tests/test_cbf_qp.py", "tests/test_qp_edge_cases.py", "tests/test_escape_weights.py",
+        "tests/test_heading_safe.py",
         "--deselect=tests/test_cbf_qp.py::test_qp_matches_exact_solver_on_1000_random_states"),
     "systems/async_risk_estimator.py": ("tests/test_async_estimator.py",) + tuple(
         f"--deselect=tests/test_async_estimator.py::{t}" for t in (  # they wait on the clock
