@@ -341,3 +341,41 @@ def test_executable_cone_encloses_the_whole_wheel_box():
                              u_nom=(0.9, 0.9), velocity=(0.0, 0.0))
     assert status == QpStatus.SOLVED
     np.testing.assert_allclose(u, [0.5, 0.2], atol=1e-12)
+
+
+# ---- heading_speed_bounds and its exact pinch: survivors of session 10's run ------------------
+def test_a_row_across_the_heading_or_at_zero_distance_skips_only_itself():
+    from alphaadj_drake.systems.cbf_qp_controller import heading_speed_bounds
+    # Obstacle 0 abeam (its row is across the heading: k = 0), obstacle 1 ahead, closing: the
+    # upper bound is obstacle 1's row. A break at obstacle 0 would leave v free.
+    ahead = [[2.0, 0.0]]
+    lo1, hi1 = heading_speed_bounds([0.0, 0.0], 0.0, ahead, [[-0.3, 0.0]], 0.8, 0.5, V_MAX)
+    lo, hi = heading_speed_bounds([0.0, 0.0], 0.0, [[0.0, 2.0]] + ahead,
+                                  [[0.0, 0.0], [-0.3, 0.0]], 0.8, 0.5, V_MAX)
+    assert hi == pytest.approx(hi1) and hi < V_MAX - 0.05 and lo == -V_MAX
+    # Obstacle 0 at zero distance with alpha = 0 (its row reads 0 >= 0): skipped, not a stop
+    # of the loop.
+    lo0, hi0 = heading_speed_bounds([0.0, 0.0], 0.0, ahead, [[-0.3, 0.0]], 0.8, 0.0, V_MAX)
+    lo, hi = heading_speed_bounds([0.0, 0.0], 0.0, [[0.0, 0.0]] + ahead,
+                                  [[0.0, 0.0], [-0.3, 0.0]], 0.8, 0.0, V_MAX)
+    assert hi == pytest.approx(hi0) and hi < V_MAX - 0.05
+
+
+def test_the_braking_bound_is_sqrt_of_2_a_gap_over_the_cosine():
+    from alphaadj_drake.systems.cbf_qp_controller import heading_speed_bounds
+    # A static obstacle 60 degrees off the heading, gap g: -k v <= sqrt(2 a |k| g) with
+    # k = -cos 60 gives v <= sqrt(2 a g / cos 60) (alpha large, so the barrier row is looser).
+    gap, radius, a = 0.3, 0.8, 0.6
+    d = radius + gap
+    c = [[d * math.cos(math.pi / 3), d * math.sin(math.pi / 3)]]
+    _, hi = heading_speed_bounds([0.0, 0.0], 0.0, c, STILL, radius, 50.0, 5.0, brake_accel=a)
+    assert hi == pytest.approx(math.sqrt(2 * a * gap / 0.5), rel=1e-9)
+
+
+@pytest.mark.parametrize("lo, hi, expected", [(0.2, 0.5, 0.2), (-0.5, -0.2, -0.2),
+                                              (-0.5, 0.5, 0.0)])
+def test_least_worst_violation_stays_within_its_interval(lo, hi, expected):
+    from alphaadj_drake.systems.cbf_qp_controller import _least_worst_violation
+    # f(v) = max(1 - v, 1 + v) is least at v = 0; within [lo, hi] at the end nearer 0.
+    v = _least_worst_violation(np.array([1.0, -1.0]), np.array([1.0, 1.0]), lo, hi)
+    assert v == pytest.approx(expected, abs=1e-12)
