@@ -201,6 +201,13 @@ def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
     return v, v
 
 
+def require_escape_bounds(reference: float, floor: float = ESCAPE_CLEARANCE_FLOOR) -> None:
+    """escape_slack_weights' bounds: finite, 0 < floor <= reference, else ValueError."""
+    if not (math.isfinite(reference) and math.isfinite(floor) and 0.0 < floor <= reference):
+        raise ValueError(f"escape_slack_weights needs 0 < floor <= reference, got "
+                         f"floor={floor!r}, reference={reference!r}")
+
+
 def escape_slack_weights(clearances, reference: float = ESCAPE_CLEARANCE_REF,
                          floor: float = ESCAPE_CLEARANCE_FLOOR) -> np.ndarray:
     """The relaxed program's weight on each barrier's slack: RELAXED_SLACK_WEIGHT
@@ -208,9 +215,7 @@ def escape_slack_weights(clearances, reference: float = ESCAPE_CLEARANCE_REF,
     (m, the robot's disc to the obstacle's). Within ``reference`` of contact, violating a
     barrier costs more the nearer its obstacle is; further out every row weighs
     RELAXED_SLACK_WEIGHT, as without weights. A NaN clearance counts as contact."""
-    if not (math.isfinite(reference) and math.isfinite(floor) and 0.0 < floor <= reference):
-        raise ValueError(f"escape_slack_weights needs 0 < floor <= reference, got "
-                         f"floor={floor!r}, reference={reference!r}")
+    require_escape_bounds(reference, floor)
     c = np.asarray(clearances, float).reshape(-1)
     c = np.where(np.isnan(c), floor, np.clip(c, floor, reference))
     return RELAXED_SLACK_WEIGHT * (reference / c) ** 2
@@ -516,7 +521,7 @@ class CbfQpController(LeafSystem):
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
         self._radii_body = (radii + robot_radius).tolist()
-        escape_slack_weights([], escape_reference)   # refuses a bad reference here, not mid-run
+        require_escape_bounds(escape_reference)   # here, not mid-run
         self._escape_reference = float(escape_reference)
         self._lookahead = float(lookahead)
         self._use_obstacle_velocity = use_obstacle_velocity
