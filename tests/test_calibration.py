@@ -45,6 +45,34 @@ def test_layouts_are_split_counted_and_deterministic():
         assert s.max_steps * CONTROL_DT == pytest.approx(2 * straight_s + cal.SLACK_S, abs=0.02)
 
 
+
+def test_faster_mover_layouts_are_the_ones_calibration_leaves_out():
+    fast = cal.faster_mover_layouts(3, seed=5)
+    v_max = AlphaAdjParams().robot.v_max
+    assert len(fast) == 3
+    assert all(cal.has_faster_mover(s) for s in fast)
+    assert all(any(o.motion.peak_speed() > v_max for o in s.obstacles) for s in fast)
+    assert [s.name for s in cal.faster_mover_layouts(3, seed=5)] == [s.name for s in fast]
+    visible, hidden = cal.calibration_layouts(20, 20, seed=5)
+    assert not any(cal.has_faster_mover(s) for s in visible + hidden)
+    # One stream: the same k is the same layout, in one group or the other, never both.
+    assert not {s.name for s in fast} & {s.name for s in visible + hidden}
+    for s in fast:
+        straight_s = math.dist(s.start[:2], s.goal) / v_max
+        assert s.max_steps * CONTROL_DT == pytest.approx(2 * straight_s + cal.SLACK_S, abs=0.02)
+
+
+def test_has_faster_mover_compares_the_peak_speed_with_v_max():
+    from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario
+
+    def scene(speed):
+        return Scenario(name="s", start=[0.0, 0.0, 0.0], goal=[5.0, 0.0], obstacles=[
+            Obstacle(center=[2.0, 2.0], motion=Linear(velocity=[0.0, speed]))])
+
+    assert not cal.has_faster_mover(scene(0.5), v_max=0.5)
+    assert cal.has_faster_mover(scene(0.51), v_max=0.5)
+    assert not cal.has_faster_mover(scene(0.51), v_max=0.6)
+
 def _row(value, collisions=0, timeouts=0, time=20.0, errors=0):
     return cal.StageRow(cal.Candidate("gamma", (("risk_map.gamma", value),)), rollouts=10,
                         collisions=collisions, timeouts=timeouts, errors=errors,

@@ -61,32 +61,62 @@ def is_hidden(scenario: Scenario) -> bool:
     return any(isinstance(ob.motion, Triggered) for ob in scenario.obstacles)
 
 
+def _training_layouts(seed: int):
+    """Layout k = 0, 1, ... of the calibration stream, with an obstacle, in env
+    ``ENVIRONMENTS[k % 2]``, its step budget set (module doc); yields (k, scenario)."""
+    from alphaadj_drake.training.data import random_layout
+
+    robot = RobotParams()
+    k = 0
+    while True:
+        env = ENVIRONMENTS[k % len(ENVIRONMENTS)]
+        rng = np.random.default_rng([seed, k, CALIBRATION_TAG])
+        scenario = random_layout(rng, env, f"calib_s{seed}_k{k}", robot)
+        if scenario.obstacles:
+            length = math.dist(scenario.start[:2], scenario.goal)
+            scenario.max_steps = int(math.ceil((2.0 * length / robot.v_max + SLACK_S)
+                                               / CONTROL_DT))
+            yield k, scenario
+        k += 1
+
+
+def has_faster_mover(scenario: Scenario, v_max: Optional[float] = None) -> bool:
+    """Whether an obstacle of ``scenario`` ever moves faster than the robot's v_max."""
+    v_max = RobotParams().v_max if v_max is None else v_max
+    return any(ob.motion.peak_speed() > v_max for ob in scenario.obstacles)
+
+
 def calibration_layouts(n_visible: int, n_hidden: int, seed: int = 0
                         ) -> tuple[list[Scenario], list[Scenario]]:
     """(visible, hidden) training layouts, ``n_visible`` and ``n_hidden`` of them; layout k
     draws from ``default_rng([seed, k, CALIBRATION_TAG])`` in env ``ENVIRONMENTS[k % 2]``."""
-    from alphaadj_drake.training.data import random_layout
-
-    robot = RobotParams()
     visible: list[Scenario] = []
     hidden: list[Scenario] = []
-    k = 0
-    while len(visible) < n_visible or len(hidden) < n_hidden:
+    for k, scenario in _training_layouts(seed):
+        if len(visible) >= n_visible and len(hidden) >= n_hidden:
+            break
         if k > 50 * (n_visible + n_hidden) + 100:
             raise RuntimeError("calibration_layouts: too few layouts of one kind were drawn")
-        env = ENVIRONMENTS[k % len(ENVIRONMENTS)]
-        rng = np.random.default_rng([seed, k, CALIBRATION_TAG])
-        scenario = random_layout(rng, env, f"calib_s{seed}_k{k}", robot)
-        k += 1
-        if not scenario.obstacles or any(ob.motion.peak_speed() > robot.v_max
-                                         for ob in scenario.obstacles):
+        if has_faster_mover(scenario):
             continue
-        length = math.dist(scenario.start[:2], scenario.goal)
-        scenario.max_steps = int(math.ceil((2.0 * length / robot.v_max + SLACK_S) / CONTROL_DT))
         group = hidden if is_hidden(scenario) else visible
         if len(group) < (n_hidden if group is hidden else n_visible):
             group.append(scenario)
     return visible, hidden
+
+
+def faster_mover_layouts(n: int, seed: int = 0) -> list[Scenario]:
+    """The first ``n`` layouts of the same stream that :func:`calibration_layouts` leaves out:
+    those with a mover faster than v_max (the paper's `dynamic` is such a scene)."""
+    out: list[Scenario] = []
+    for k, scenario in _training_layouts(seed):
+        if len(out) >= n:
+            break
+        if k > 200 * n + 100:
+            raise RuntimeError("faster_mover_layouts: too few layouts with a faster mover")
+        if has_faster_mover(scenario):
+            out.append(scenario)
+    return out
 
 
 @dc.dataclass(frozen=True)
