@@ -23,3 +23,63 @@ def test_bench_control_records_every_qp_input_of_a_heading_rollout():
     assert np.isfinite(alpha)
     t_qp, t_exact, binding, _ = bench_control.time_qp(states[:50], len(radii), passes=1)
     assert t_qp.shape == (1, 50) and np.all(t_qp > 0) and binding.shape == (50,)
+
+
+def _import_benchmark(name: str):
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        return __import__(name)
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+
+
+def test_semantic_sensitivity_varies_only_the_hazards_trigger_and_heading():
+    import math
+
+    from alphaadj_drake.scenarios.schema import Triggered, load_scenario
+
+    sens = _import_benchmark("semantic_sensitivity")
+    base = load_scenario("person_steps_out")
+    variants = sens.hazard_variants(base)
+    hazard = next(i for i, ob in enumerate(base.obstacles) if isinstance(ob.motion, Triggered))
+    shipped = base.obstacles[hazard].motion
+    triggers = sorted({v.obstacles[hazard].motion.trigger_distance for _, v in variants})
+    assert triggers == sorted({shipped.trigger_distance, 1.8, 2.6})
+    assert len(variants) == 2 * len(triggers)          # shipped and toward, per trigger
+    for label, v in variants:
+        m = v.obstacles[hazard].motion
+        assert abs(math.hypot(*m.velocity) - math.hypot(*shipped.velocity)) < 1e-12
+        assert m.duration == shipped.duration
+        if "toward" in label:   # turned 27 degrees against the robot's +x travel
+            assert m.velocity[0] < 0.0
+            cos = (m.velocity[0] * shipped.velocity[0] + m.velocity[1] * shipped.velocity[1]) \
+                / math.hypot(*shipped.velocity) ** 2
+            assert abs(math.degrees(math.acos(cos)) - 27.0) < 1e-9
+        else:
+            assert m.velocity == shipped.velocity
+        others = [ob for i, ob in enumerate(v.obstacles) if i != hazard]
+        assert others == [ob for i, ob in enumerate(base.obstacles) if i != hazard]
+    assert base.obstacles[hazard].motion == shipped     # the scene itself is not changed
+    # The forklift already backs toward the robot: no "toward" variant, one per trigger.
+    forklift = sens.hazard_variants(load_scenario("forklift_backing"))
+    assert [label for label, _ in forklift] == ["trigger 2.6 m, shipped", "trigger 1.8 m, shipped"]
+    assert sens.hazard_variants(load_scenario("benign_clutter")) == []
+
+
+def test_motion_frames_steps_back_along_the_path_and_stacks_six_channels():
+    import torch
+
+    from alphaadj_drake.models import embedded as emb
+    from alphaadj_drake.scenarios.schema import Scenario
+
+    mf = _import_benchmark("motion_frames")
+    scene = Scenario(name="s", start=[0.0, 0.0, 0.0], goal=[10.0, 0.0])
+    # 4 m from the start in 10 s: a mean 0.4 m/s, so 0.5 s earlier it was 0.2 m back.
+    prev = mf._previous_pose(scene, np.array([3.2, 2.4, 0.3]), t=10.0, dt=0.5)
+    assert np.allclose(prev, [3.2 - 0.2 * 0.8, 2.4 - 0.2 * 0.6, 0.3])
+    assert np.allclose(mf._previous_pose(scene, np.array([0.1, 0.0, 0.0]), t=0.25, dt=0.5),
+                       [0.0, 0.0, 0.0])                    # never behind the start
+    for frames in (1, 2):
+        net = mf.make_net(frames).eval()
+        x = torch.zeros(4, 3 * frames, emb.INPUT_H, emb.INPUT_W, dtype=torch.uint8)
+        assert net.logits(x, emb.context_features(np.ones(4), np.zeros(4))).shape == (4, 2)
