@@ -108,6 +108,10 @@ class UnicycleParams:
     # m, the centre's clearance that 'heading_safe' keeps at the wheels (below cbf.padding, so
     # the QP's point barrier, not the speed filter, shapes the path).
     safe_margin: float = 0.05
+    # 'executable': while the command backs the base and an obstacle closes on it, drop the
+    # nominal's sideways pull (CbfQpController's yield_straight). Off by default: session 11
+    # measured it on the Monte-Carlo only, not on the paper's suite (README, Parameters).
+    yield_straight: bool = False
 
     def validate(self) -> None:
         if self.mode not in UNICYCLE_MODES:
@@ -116,6 +120,9 @@ class UnicycleParams:
         require_finite("unicycle", "heading_gain", self.heading_gain, low=0.0, low_open=True)
         require_finite("unicycle", "lookahead", self.lookahead, low=0.0, low_open=True)
         require_finite("unicycle", "safe_margin", self.safe_margin, low=0.0)
+        if not isinstance(self.yield_straight, bool):
+            raise ValueError("unicycle.yield_straight must be true or false, got "
+                             f"{self.yield_straight!r}")
 
 
 @dc.dataclass

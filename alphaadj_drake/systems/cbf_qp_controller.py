@@ -68,6 +68,10 @@ RELAXED_SLACK_WEIGHT = 1e3   # per (m/s)^2 of barrier violation, against 1 per (
 # takes the reference from cbf.padding.
 ESCAPE_CLEARANCE_REF = 0.15     # m: nearer than this to contact, a slack weighs more
 ESCAPE_CLEARANCE_FLOOR = 0.005  # m: the weight stops growing 5 mm from contact (900x at most)
+# yield_straight: an obstacle whose disc closes on the look-ahead point faster than this, from
+# nearer than the clearance below (ahead or behind), is one the base yields to.
+YIELD_CLOSING_MPS = 0.05
+YIELD_CLEARANCE_M = 1.0
 VERIFY_TOL_MPS = 1e-6        # how far an accepted answer may miss a unit row, the cone or the box
 # Clarabel's default gap tolerance (1e-8) is loose against costs of 1e-8 (u_nom a hair outside
 # the cone): its answers missed the exact optimum by up to 3e-5 m/s. 1e-10 costs no time.
@@ -199,6 +203,28 @@ def heading_speed_bounds(p, psi, centers, velocities, radii_sum, alpha, v_max,
         return lo, hi
     v = _least_worst_violation(np.array(ks), np.array(bs), lo_lim, hi_lim)
     return v, v
+
+
+def closing_on(p, centers, velocities, radii_sum, closing_mps: float = YIELD_CLOSING_MPS,
+               clearance_m: float = YIELD_CLEARANCE_M) -> bool:
+    """Whether an obstacle moves toward p faster than ``closing_mps`` while its disc
+    (``radii_sum``) is nearer than ``clearance_m`` to p, from any side. It reads the velocities
+    the barrier uses, so with ``cbf.use_obstacle_velocity`` off it never fires."""
+    for (cx, cy), (vx, vy), r in zip(np.asarray(centers, float).tolist(),
+                                     np.asarray(velocities, float).tolist(),
+                                     np.asarray(radii_sum, float).tolist(), strict=True):
+        dx, dy = p[0] - cx, p[1] - cy
+        d = math.hypot(dx, dy)
+        if d - r < clearance_m and d > 0.0 and (vx * dx + vy * dy) / d > closing_mps:
+            return True
+    return False
+
+
+def along_heading(u_nom, psi: float) -> np.ndarray:
+    """u_nom's component along the heading psi (its sideways part, a turn, dropped)."""
+    c, s = math.cos(psi), math.sin(psi)
+    a = c * float(u_nom[0]) + s * float(u_nom[1])
+    return np.array([a * c, a * s])
 
 
 def require_escape_bounds(reference: float, floor: float = ESCAPE_CLEARANCE_FLOOR) -> None:
@@ -510,13 +536,18 @@ class CbfQpController(LeafSystem):
     ``safe_margin`` from contact, within one step's reach and the braking bound.
     ``escape_reference`` (m) is the base's clearance within which the relaxed fallback weighs
     a barrier's slack more (escape_slack_weights; from_params uses cbf.padding).
+    ``yield_straight`` (executable mode only): while the command backs the base (the answer's
+    forward part is negative, whether the barriers or the one-step box make it so) and an
+    obstacle closes on p_l (closing_on), the QP is solved again with u_nom along the heading
+    (along_heading), so the base does not turn for the nominal while it backs; the second
+    answer is taken where it is SOLVED or has the first one's status.
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
                  *, lookahead: float = 0.0, use_obstacle_velocity: bool = True,
                  wheel_limits: WheelLimits | None = None,
                  speed_limits: WheelLimits | None = None, safe_margin: float = 0.0,
-                 escape_reference: float = ESCAPE_CLEARANCE_REF):
+                 escape_reference: float = ESCAPE_CLEARANCE_REF, yield_straight: bool = False):
         super().__init__()
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
@@ -535,6 +566,10 @@ class CbfQpController(LeafSystem):
             # |v| is capped by both speed limits; the cone then only encloses the box.
             self._limits = dc.replace(wheel_limits, v_max=min(wheel_limits.v_max, v_max))
             cone = math.hypot(self._limits.v_max, self._lookahead * self._limits.omega_max)
+        if yield_straight and self._limits is None:
+            raise ValueError("CbfQpController: yield_straight needs wheel_limits (the "
+                             "executable mode), where u maps to (v, omega) exactly")
+        self._yield_straight = bool(yield_straight)
         # The executable box lies inside this cone: the programs leave the cone out.
         self._qp = CbfQp(len(radii), cone, wheel_box=self._limits is not None,
                          lorentz_cone=self._limits is None)
@@ -590,7 +625,8 @@ class CbfQpController(LeafSystem):
                    wheel_limits=limits, speed_limits=speed_limits,
                    safe_margin=params.unicycle.safe_margin if speed_limits is not None else 0.0,
                    # padding 0 leaves no zone of priority: every slack then weighs W
-                   escape_reference=max(params.cbf.padding, ESCAPE_CLEARANCE_FLOOR))
+                   escape_reference=max(params.cbf.padding, ESCAPE_CLEARANCE_FLOOR),
+                   yield_straight=params.unicycle.yield_straight and limits is not None)
 
     def _obstacles_seen(self, context):
         """The obstacles' centres and the velocities the barrier uses (zero if it ignores them)."""
@@ -613,8 +649,15 @@ class CbfQpController(LeafSystem):
             if self._limits is not None:
                 lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
                 box = (np.array([[c, s], [-s, c]]), lo, hi)
+        weights = lambda: self._escape_weights(x, centers)  # noqa: E731
         u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum,
-                                 alpha, box, lambda: self._escape_weights(x, centers))
+                                 alpha, box, weights)
+        if self._yield_straight and box is not None and c * u[0] + s * u[1] < 0.0 \
+                and closing_on(p, centers, velocities, self._radii_sum):
+            u2, status2 = solve_cbf_qp(self._qp, p, along_heading(u_nom, psi), centers,
+                                       velocities, self._radii_sum, alpha, box, weights)
+            if status2 == QpStatus.SOLVED or status2 == status:
+                u, status = u2, status2
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
 
     def _escape_weights(self, x, centers) -> np.ndarray:
