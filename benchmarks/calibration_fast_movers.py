@@ -50,6 +50,7 @@ def main(argv=None) -> int:
     candidates = [Candidate("fast", (("cap.alpha_near_soft", soft), ("cap.m_safe", m_safe),
                                      ("cap.alpha_near_hard", hard), ("risk_map.alpha_min", hard)))
                   for _, soft, m_safe, hard in PARAMETER_SETS]
+    paired = {}
     print("| method | parameters | collisions | timeouts | errors | mean time s | least margin m |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for method, risk in (("cap_only", KEEP_FRESH), ("alphaadj", "embedded")):
@@ -60,7 +61,24 @@ def main(argv=None) -> int:
             m = f"{row.min_margin_m:.3f}" if row.min_margin_m is not None else "-"
             print(f"| {method} | {label} | {row.collisions} | {row.timeouts} | {row.errors} | "
                   f"{t} ({row.common_layouts} layouts) | {m} |")
+        paired[method] = rows
+    # The sets run on the same layouts: the pairs that tell them apart are the discordant ones.
+    print("\nPaired (same layouts): collisions of only the first set / only the second")
+    for method, rows in paired.items():
+        for i in range(len(rows)):
+            for j in range(i + 1, len(rows)):
+                a, b = discordant_collisions(rows[i].outcomes, rows[j].outcomes)
+                print(f"- {method}: {PARAMETER_SETS[i][0]} / {PARAMETER_SETS[j][0]}: {a} / {b}")
     return 0
+
+
+def discordant_collisions(first: dict, second: dict) -> tuple[int, int]:
+    """(layouts where only ``first`` collides, where only ``second`` does), over the layouts
+    both ran."""
+    common = first.keys() & second.keys()
+    only_first = sum(first[k] == "collision" != second[k] for k in common)
+    only_second = sum(second[k] == "collision" != first[k] for k in common)
+    return only_first, only_second
 
 
 if __name__ == "__main__":

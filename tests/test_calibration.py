@@ -62,6 +62,16 @@ def test_faster_mover_layouts_are_the_ones_calibration_leaves_out():
         assert s.max_steps * CONTROL_DT == pytest.approx(2 * straight_s + cal.SLACK_S, abs=0.02)
 
 
+def test_the_calibration_layouts_are_the_ones_the_shipped_figures_came_from():
+    # docs/CALIBRATION.md's tables ran on these (seed 0, 40 visible + 60 hidden); a change to
+    # the stream or the filter would change them.
+    visible, hidden = cal.calibration_layouts(40, 60, seed=0)
+    assert [s.name for s in visible[-3:]] == ["calib_s0_k149", "calib_s0_k150", "calib_s0_k154"]
+    assert [s.name for s in hidden[-3:]] == ["calib_s0_k92", "calib_s0_k94", "calib_s0_k95"]
+    fast = cal.faster_mover_layouts(30, seed=0)
+    assert (fast[0].name, fast[-1].name) == ("calib_s0_k8", "calib_s0_k341")
+
+
 def test_has_faster_mover_compares_the_peak_speed_with_v_max():
     from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario
 
@@ -132,6 +142,10 @@ def test_run_stage_runs_every_candidate_on_every_layout():
     assert [r.rollouts for r in rows] == [1, 1]
     for r in rows:
         assert r.errors == 0 and r.min_margin_m is not None
+        assert list(r.outcomes) == [0]
+        assert r.outcomes[0] in ("goal", "timeout", "collision")
+        assert (r.outcomes[0] == "collision") == (r.collisions == 1)
+        assert (r.outcomes[0] == "timeout") == (r.timeouts == 1)
     finished = [r for r in rows if r.mean_time_to_goal_s is not None]
     if len(finished) == 2:   # the looser cap is not slower on the same layout
         assert rows[1].mean_time_to_goal_s <= rows[0].mean_time_to_goal_s + 1e-9

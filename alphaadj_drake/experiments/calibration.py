@@ -152,6 +152,7 @@ class StageRow:
     mean_time_to_goal_s: Optional[float] = None   # over the layouts all candidates finished
     common_layouts: int = 0
     min_margin_m: Optional[float] = None
+    outcomes: dict = dc.field(default_factory=dict)   # layout index -> outcome ("error" too)
 
     def key(self) -> tuple:
         t = self.mean_time_to_goal_s if self.mean_time_to_goal_s is not None else math.inf
@@ -184,6 +185,7 @@ def run_stage(candidates: Sequence[Candidate], layouts: Sequence[Scenario], *, m
     def record(c_i: int, k: int, result: Optional[dict]) -> None:
         row = rows[c_i]
         row.rollouts += 1
+        row.outcomes[k] = "error" if result is None else result["outcome"]
         if result is None:
             row.errors += 1
         else:
