@@ -6,8 +6,10 @@ Renders training layouts (``training.data.random_layout``; seed 11 for training,
 streams disjoint from the shipped model's data) at random corridor poses, as
 ``make-risk-data`` does, and with each frame the frame ``--dt`` seconds earlier: the robot
 back along its straight path from the start at its mean speed, every obstacle where it was then
-(the same trigger times). The label is the shipped one (the predictive oracle). Then it trains
-the shipped architecture twice with the same seed, batches, epochs and augmentation:
+(the same trigger times; only the current pose is checked to be clear of the obstacles, as in
+``make-risk-data``). The label is the shipped one (the predictive oracle). Then it trains the
+shipped architecture twice with the same seed, batches, epochs and augmentation (the 6-channel
+first layer's initialisation draws from the same generator, so dropout masks differ):
 
 - *one frame*: the current frame, 3 channels (the shipped input);
 - *two frames*: the earlier and the current frame stacked, 6 channels.

@@ -48,7 +48,7 @@ def hazard_variants(scenario):
     i = idx[0]
     motion = scenario.obstacles[i].motion
     vx, vy = motion.velocity
-    # Turn toward -x (the robot drives +x): clockwise when moving +y, counter-clockwise for -y.
+    # Turn toward -x (the robot drives +x): counter-clockwise when moving +y, clockwise for -y.
     turn = TOWARD_ROBOT_RAD if vy > 0 else -TOWARD_ROBOT_RAD
     c, s = math.cos(turn), math.sin(turn)
     headings = (("shipped", [vx, vy]), ("toward", [c * vx - s * vy, s * vx + c * vy]))
@@ -56,8 +56,8 @@ def hazard_variants(scenario):
     triggers = dict.fromkeys(motion.trigger_distance if d is None else d for d in TRIGGERS)
     for trigger in triggers:
         for heading, velocity in headings:
-            if heading == "toward" and vx < 0.0:
-                continue    # already heads toward the robot (the forklift)
+            if heading == "toward" and (vx < 0.0 or vy == 0.0):
+                continue    # already heads toward the robot (the forklift), or never crosses
             v = copy.deepcopy(scenario)
             v.obstacles[i].motion = dc.replace(
                 motion, trigger_distance=trigger, velocity=[float(velocity[0]), float(velocity[1])])
@@ -84,7 +84,7 @@ def _loss(cap: float, other: float) -> float:
 
 def main(argv=None) -> int:
     from alphaadj_drake.experiments.pool import map_unordered
-    from alphaadj_drake.scenarios.schema import SEMANTIC_SCENARIOS, load_scenario
+    from alphaadj_drake.scenarios.schema import ENVIRONMENTS, SEMANTIC_SCENARIOS, load_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=3)
@@ -94,6 +94,9 @@ def main(argv=None) -> int:
     if args.seeds < 1 or args.jobs < 1:
         parser.error("--seeds and --jobs must be >= 1")
     envs = [e for e in args.envs.split(",") if e]
+    if not envs or any(e not in ENVIRONMENTS for e in envs):
+        parser.error(f"--envs must be a comma-separated subset of {', '.join(ENVIRONMENTS)}, "
+                     f"got {args.envs!r}")
     variants = [(name, label, v) for name in SEMANTIC_SCENARIOS
                 for label, v in hazard_variants(load_scenario(name))]
     items = [(k, v, env, m, r, seed) for k, (_, _, v) in enumerate(variants) for env in envs
@@ -112,8 +115,8 @@ def main(argv=None) -> int:
     print(f"Mean least margin (m) over {args.seeds} seeds; cap only's loss against fixed "
           "alpha_min, the oracle and the embedded model (positive: cap only keeps less)")
     print("| scene | variant | env | " + " | ".join(names) + " | loss vs fixed_min | "
-          "loss vs oracle | loss vs embedded | collisions |")
-    print("|" + " --- |" * (len(names) + 7))
+          "loss vs oracle | loss vs embedded | collisions | errors |")
+    print("|" + " --- |" * (len(names) + 8))
     hits = defaultdict(int)
     for k, (name, label, _) in enumerate(variants):
         for env in envs:
@@ -125,10 +128,11 @@ def main(argv=None) -> int:
             losses = [_loss(cap, mean[mr]) for mr in METHODS[1:]]
             for tag, loss in zip(("fixed_min", "oracle", "embedded"), losses, strict=True):
                 hits[tag] += loss >= LOSS_TARGET
-            cols = sum(o == "collision" for m, r in METHODS for o in outcomes[(k, env, m, r)])
+            runs = [o for m, r in METHODS for o in outcomes[(k, env, m, r)]]
             print(f"| {name} | {label} | {env} | "
                   + " | ".join(f"{mean[mr]:.3f}" for mr in METHODS) + " | "
-                  + " | ".join(f"{loss:+.0%}" for loss in losses) + f" | {cols} |")
+                  + " | ".join(f"{loss:+.0%}" for loss in losses)
+                  + f" | {runs.count('collision')} | {runs.count('error')} |")
     total = len(variants) * len(envs)
     print(f"\nvariants where cap only loses >= {LOSS_TARGET:.0%}: against fixed alpha_min "
           f"{hits['fixed_min']}/{total}, against the oracle {hits['oracle']}/{total}, "

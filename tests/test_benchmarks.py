@@ -83,3 +83,12 @@ def test_motion_frames_steps_back_along_the_path_and_stacks_six_channels():
         net = mf.make_net(frames).eval()
         x = torch.zeros(4, 3 * frames, emb.INPUT_H, emb.INPUT_W, dtype=torch.uint8)
         assert net.logits(x, emb.context_features(np.ones(4), np.zeros(4))).shape == (4, 2)
+
+
+def test_calibration_fast_movers_counts_the_discordant_collisions():
+    bench = _import_benchmark("calibration_fast_movers")
+    first = {0: "collision", 1: "collision", 2: "goal", 3: "timeout", 4: "collision"}
+    second = {0: "collision", 1: "goal", 2: "collision", 3: "collision", 5: "collision"}
+    assert bench.discordant_collisions(first, second) == (1, 2)   # 4 and 5 are not in both
+    assert bench.discordant_collisions(second, first) == (2, 1)
+    assert bench.discordant_collisions({}, second) == (0, 0)
