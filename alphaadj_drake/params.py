@@ -110,7 +110,8 @@ class UnicycleParams:
     safe_margin: float = 0.05
     # 'executable': while the command backs the base and an obstacle closes on it, drop the
     # nominal's sideways pull (CbfQpController's yield_straight). Off by default: session 11
-    # measured it on the Monte-Carlo only, not on the paper's suite (README, Parameters).
+    # measured it on the Monte-Carlo, the paper's suite (AlphaAdj) and the fault matrix only
+    # (README, Results).
     yield_straight: bool = False
 
     def validate(self) -> None:
