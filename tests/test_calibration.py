@@ -82,6 +82,9 @@ def test_has_faster_mover_compares_the_peak_speed_with_v_max():
     assert not cal.has_faster_mover(scene(0.5), v_max=0.5)
     assert cal.has_faster_mover(scene(0.51), v_max=0.5)
     assert not cal.has_faster_mover(scene(0.51), v_max=0.6)
+    assert cal.has_faster_mover(scene(0.51)) and not cal.has_faster_mover(scene(0.5))  # robot's
+    assert scene(0.51).has_mover_faster_than(0.5) and not scene(0.5).has_mover_faster_than(0.5)
+    assert not Scenario(obstacles=[]).has_mover_faster_than(0.0)
 
 def _row(value, collisions=0, timeouts=0, time=20.0, errors=0):
     return cal.StageRow(cal.Candidate("gamma", (("risk_map.gamma", value),)), rollouts=10,

@@ -82,8 +82,7 @@ def _training_layouts(seed: int):
 
 def has_faster_mover(scenario: Scenario, v_max: Optional[float] = None) -> bool:
     """Whether an obstacle of ``scenario`` ever moves faster than the robot's v_max."""
-    v_max = RobotParams().v_max if v_max is None else v_max
-    return any(ob.motion.peak_speed() > v_max for ob in scenario.obstacles)
+    return scenario.has_mover_faster_than(RobotParams().v_max if v_max is None else v_max)
 
 
 def calibration_layouts(n_visible: int, n_hidden: int, seed: int = 0

@@ -261,7 +261,7 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
         qp_status_counts={int(s): int(c) for s, c in Counter(status.tolist()).items()},
         vlm_valid=m["vlm_valid"], stale_fraction=m["stale_fraction"], xcheck=xcheck,
         wall_s=time.perf_counter() - started, collision=collision,
-        fast_mover=any(ob.motion.peak_speed() > params.cbf.v_max for ob in scenario.obstacles),
+        fast_mover=scenario.has_mover_faster_than(params.cbf.v_max),
         family=family, start=start, method=method, max_steps=scenario.max_steps,
         goal_distance_m=float(np.hypot(traj["x"][step] - scenario.goal[0],
                                        traj["y"][step] - scenario.goal[1])),

@@ -128,6 +128,10 @@ class Scenario:
     max_steps: int = 1800
     randomize: Randomization = dc.field(default_factory=Randomization)
 
+    def has_mover_faster_than(self, v_max: float) -> bool:
+        """Whether an obstacle's peak speed ever exceeds ``v_max`` (m/s)."""
+        return any(ob.motion.peak_speed() > v_max for ob in self.obstacles)
+
     def validate(self, *, robot_radius: float = 0.3, v_max: typing.Optional[float] = None,
                  where: str = "scenario") -> "Scenario":
         """Check every field; ``v_max`` (m/s, the robot's) bounds each !Triggered velocity."""
