@@ -63,16 +63,8 @@ def render_scene(task):
         td.CameraParams().resolved(td.FRAME_SIZE))(scenario, env)
     motion = ObstacleMotion(scenario.obstacles) if scenario.obstacles else None
     rows = []
-    for _ in range(50 * POSES_PER_SCENE):
-        if len(rows) == POSES_PER_SCENE:
-            break
-        capture = td.random_capture(rng, scenario, robot.radius)
-        if capture is None:
-            continue
-        pose, t, trig = capture
-        speed = td.random_speed(rng)
-        label = td.label_frame(pose, speed, scenario, t, trig, robot, CbfParams().padding,
-                               NominalParams().v_max)
+    for pose, t, trig, speed, label in td.labelled_captures(
+            rng, scenario, POSES_PER_SCENE, robot, CbfParams().padding, NominalParams().v_max):
         t_prev = max(0.0, t - dt)
         image = np.asarray(renderer.render(pose, t=t, trigger_times=trig))[..., :3]
         prev = np.asarray(renderer.render(_previous_pose(scenario, pose, t, dt), t=t_prev,

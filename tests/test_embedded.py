@@ -168,6 +168,38 @@ def test_random_layouts_mix_kinds_and_behaviours_and_are_valid_scenes():
     assert _layouts(3)[2] == layouts[2]
 
 
+def test_labelled_captures_yields_n_free_labelled_poses_from_the_seeded_stream():
+    from alphaadj_drake.params import NominalParams
+    from alphaadj_drake.training import data as td
+
+    robot, padding, plan = RobotParams(), CbfParams().padding, NominalParams().v_max
+    scene = _layouts(1)[0]
+
+    def draw(n):
+        return list(td.labelled_captures(np.random.default_rng(7), scene, n, robot, padding,
+                                         plan))
+
+    five = draw(5)
+    assert len(five) == 5
+    for pose, t, trig, speed, label in five:
+        assert 0.0 <= label.risk <= 1.0 and speed >= 0.0 and t >= 0.0
+        again = td.label_frame(pose, speed, scene, t, trig, robot, padding, plan)
+        assert (label.risk, label.top_obstacle) == (again.risk, again.top_obstacle)
+        assert np.array_equal(label.geo, again.geo)
+        for ob in scene.obstacles:   # a free pose: the robot's circle clears every footprint
+            assert np.hypot(*(pose[:2] - np.asarray(ob.center))) > ob.radius + robot.radius \
+                or ob.is_moving
+    # The same stream gives the same captures, and a longer draw extends a shorter one.
+    for a, b in zip(five, draw(8)):
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[2], b[2])
+        assert (a[1], a[3], a[4].risk) == (b[1], b[3], b[4].risk)
+    boxed = Scenario(name="b", goal=[9.0, 0.0], obstacles=[
+        Obstacle(center=[x, y], radius=0.6) for x in np.arange(-1.0, 10.5, 1.0)
+        for y in np.arange(-2.0, 2.5, 1.0)])
+    assert list(td.labelled_captures(np.random.default_rng(0), boxed, 3, robot, padding,
+                                     plan)) == []   # no free pose: it gives up after 150 draws
+
+
 def _person(motion):
     return Obstacle(name="p", kind="person", center=[4.0, 1.3], radius=0.3, motion=motion)
 

@@ -276,6 +276,24 @@ def random_speed(rng: np.random.Generator) -> float:
 
 # ---------------------------------------------------------------- writing
 
+def labelled_captures(rng: np.random.Generator, scenario: Scenario, n: int, robot: RobotParams,
+                      padding: float, plan_speed: float):
+    """Up to ``n`` random captures of ``scenario`` as (pose, t, trigger_times, speed, label),
+    from at most 50 n draws (fewer where free poses are rare)."""
+    found = 0
+    for _ in range(50 * n):
+        if found == n:
+            return
+        capture = random_capture(rng, scenario, robot.radius)
+        if capture is None:
+            continue
+        pose, t, trig = capture
+        speed = random_speed(rng)
+        found += 1
+        yield pose, t, trig, speed, label_frame(pose, speed, scenario, t, trig, robot, padding,
+                                                plan_speed)
+
+
 def render_scene_frames(seed: int, scene_idx: int, n_frames: int, envs: Sequence[str],
                         factory: RendererFactory, robot: RobotParams, padding: float,
                         plan_speed: float) -> dict:
@@ -285,15 +303,8 @@ def render_scene_frames(seed: int, scene_idx: int, n_frames: int, envs: Sequence
     scenario = random_layout(rng, env, f"rand_s{seed}_k{scene_idx}", robot)
     renderer = factory(scenario, env)
     rows = []
-    for _ in range(50 * n_frames):
-        if len(rows) == n_frames:
-            break
-        capture = random_capture(rng, scenario, robot.radius)
-        if capture is None:
-            continue
-        pose, t, trig = capture
-        speed = random_speed(rng)
-        label = label_frame(pose, speed, scenario, t, trig, robot, padding, plan_speed)
+    for pose, t, trig, speed, label in labelled_captures(rng, scenario, n_frames, robot,
+                                                         padding, plan_speed):
         image = np.asarray(renderer.render(pose, t=t, trigger_times=trig))[..., :3]
         top = label.top_obstacle
         top_ob = scenario.obstacles[top] if top >= 0 else None
