@@ -190,7 +190,7 @@ def test_labelled_captures_yields_n_free_labelled_poses_from_the_seeded_stream()
             assert np.hypot(*(pose[:2] - np.asarray(ob.center))) > ob.radius + robot.radius \
                 or ob.is_moving
     # The same stream gives the same captures, and a longer draw extends a shorter one.
-    for a, b in zip(five, draw(8)):
+    for a, b in zip(five, draw(8)[:5], strict=True):
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[2], b[2])
         assert (a[1], a[3], a[4].risk) == (b[1], b[3], b[4].risk)
     boxed = Scenario(name="b", goal=[9.0, 0.0], obstacles=[
