@@ -57,11 +57,10 @@ def main(argv=None) -> int:
         rows = run_stage(candidates, layouts, method=method, risk=risk, base=AlphaAdjParams(),
                          jobs=args.jobs)
         for (label, *_), row in zip(PARAMETER_SETS, rows, strict=True):
-            t = f"{row.mean_time_to_goal_s:.2f}" if row.mean_time_to_goal_s is not None else "-"
-            m = f"{row.min_margin_m:.3f}" if row.min_margin_m is not None else "-"
-            print(f"| {method} | {label} | {row.collisions} | {row.timeouts} | {row.errors} | "
-                  f"{t} ({row.common_layouts} layouts) | {m} |")
+            print(f"| {method} | {label} | {row.cells()} |")
         paired[method] = rows
+    for method, rows in paired.items():
+        print(f"{method}: mean time over the {rows[0].common_layouts} layouts every set finished")
     # The sets run on the same layouts: the pairs that tell them apart are the discordant ones.
     print("\nPaired (same layouts): collisions of only the first set / only the second")
     for method, rows in paired.items():

@@ -187,3 +187,14 @@ def test_cli_refuses_a_file_as_out(tmp_path, capsys):
     f.write_text("x")
     assert cli_main(["calibrate", "--out", str(f)]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_stage_rows_print_their_counts_time_and_margin_with_a_dash_where_none_finished():
+    row = _row(1.5, collisions=2, timeouts=3, time=21.456)
+    row.min_margin_m = 0.12345
+    assert row.cells() == "2 | 3 | 0 | 21.46 | 0.123"
+    empty = cal.StageRow(cal.Candidate("gamma", (("risk_map.gamma", 2.0),)), errors=4)
+    assert empty.cells() == "0 | 0 | 4 | - | -"
+    table = cal._table([row, empty], chosen=row)
+    assert table[2].endswith(f"| 10 | {row.cells()} | chosen |")
+    assert table[3].endswith(f"| 0 | {empty.cells()} |  |")

@@ -157,6 +157,13 @@ class StageRow:
         t = self.mean_time_to_goal_s if self.mean_time_to_goal_s is not None else math.inf
         return (self.collisions + self.errors, self.timeouts, t)
 
+    def cells(self) -> str:
+        """Its collisions, timeouts, errors, mean time (s) and least margin (m) as table
+        cells; "-" where nothing finished."""
+        t = f"{self.mean_time_to_goal_s:.2f}" if self.mean_time_to_goal_s is not None else "-"
+        m = f"{self.min_margin_m:.3f}" if self.min_margin_m is not None else "-"
+        return f"{self.collisions} | {self.timeouts} | {self.errors} | {t} | {m}"
+
 
 def _rollout(task: tuple) -> dict:
     from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
@@ -303,10 +310,8 @@ def _table(rows: Sequence[StageRow], chosen: StageRow) -> list[str]:
            f"({common} layouts all finished) | least margin m | |",
            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        t = f"{r.mean_time_to_goal_s:.2f}" if r.mean_time_to_goal_s is not None else "-"
-        m = f"{r.min_margin_m:.3f}" if r.min_margin_m is not None else "-"
-        out.append(f"| {r.candidate.label()} | {r.rollouts} | {r.collisions} | {r.timeouts} | "
-                   f"{r.errors} | {t} | {m} | {'chosen' if r is chosen else ''} |")
+        out.append(f"| {r.candidate.label()} | {r.rollouts} | {r.cells()} | "
+                   f"{'chosen' if r is chosen else ''} |")
     return out
 
 
