@@ -16,7 +16,9 @@ collision. --starts all adds starts facing away from the goal and starts 0.05-0.
 obstacle (in turn, once per round of families). --compare-fixed also runs fixed_min and
 fixed_max on the same layouts (no camera, no model) and counts the layouts where AlphaAdj
 collides and both reach the goal. --params FILE applies YAML overrides of AlphaAdjParams to
-every method, e.g. `unicycle: {mode: heading_safe}`.
+every method, e.g. `unicycle: {mode: heading_safe}`. --seeds 103,410 runs those layouts only
+(their family and start are the ones they get in the full run), e.g. another --method on an
+earlier run's collision seeds.
 """
 
 from __future__ import annotations
@@ -49,6 +51,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--layouts", type=int, default=1000)
     parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--seeds", default=None, metavar="LIST",
+                        help="comma-separated layout seeds to run instead of --layouts from "
+                             "--first-seed (e.g. the collision seeds of an earlier run)")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--risk", default="embedded", help="embedded | oracle | ...")
     parser.add_argument("--env", choices=ENVIRONMENTS, default="toy")
@@ -72,6 +77,11 @@ def main(argv=None) -> int:
     if args.layouts < 1 or args.jobs < 1:
         parser.error("--layouts and --jobs must be >= 1")
     try:
+        seeds = (parse_seeds(args.seeds) if args.seeds is not None
+                 else list(range(args.first_seed, args.first_seed + args.layouts)))
+    except ValueError as e:
+        parser.error(f"--seeds: {e}")
+    try:
         families = parse_families(args.families)
         starts = parse_starts(args.starts)
     except ValueError as e:
@@ -81,11 +91,11 @@ def main(argv=None) -> int:
     except ValueError as e:
         parser.error(str(e))
     compare = COMPARE_FIXED if args.compare_fixed else ()
-    total = args.layouts * (1 + len(compare))
+    total = len(seeds) * (1 + len(compare))
 
     risk, note = resolve_risk(args.risk)
     print(f"risk {risk}{' (' + note + ')' if note else ''}; env {args.env}; method "
-          f"{args.method}; latency modeled; {args.layouts} layouts from seed {args.first_seed}; "
+          f"{args.method}; latency modeled; {_seeds_line(seeds)}; "
           f"families {','.join(families)}; starts {','.join(starts)}; compared: "
           f"{', '.join(compare) or 'none'}; unicycle {params.unicycle.mode}; params "
           f"{args.params or 'defaults'} (sha {params_sha(params)}); {args.jobs} processes",
@@ -99,7 +109,7 @@ def main(argv=None) -> int:
             print(f"  {done[0]}/{total} rollouts, {rate:.2f}/s", file=sys.stderr,
                   flush=True)
 
-    results = run_monte_carlo(range(args.first_seed, args.first_seed + args.layouts), risk=risk,
+    results = run_monte_carlo(seeds, risk=risk,
                               env=args.env, jobs=args.jobs, method=args.method,
                               xcheck_states=args.xcheck_states, progress=progress,
                               families=families, compare=compare, starts=starts,
@@ -118,6 +128,23 @@ def main(argv=None) -> int:
                        "summary": summary,
                        "layouts": [dc.asdict(r) for r in results]}, f, indent=1, default=str)
     return 0
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'3,17,40' -> [3, 17, 40]: distinct ints >= 0, in the given order; else ValueError."""
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t.isdigit() for t in items):
+        raise ValueError(f"give comma-separated integers >= 0, e.g. 3,17,40; got {text!r}")
+    seeds = [int(t) for t in items]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed is listed twice in {text!r}")
+    return seeds
+
+
+def _seeds_line(seeds: list[int]) -> str:
+    if seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{len(seeds)} layouts from seed {seeds[0]}"
+    return f"{len(seeds)} layouts, seeds {','.join(map(str, seeds))}"
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -88,3 +89,13 @@ def test_calibration_fast_movers_counts_the_discordant_collisions():
     assert bench.discordant_collisions(first, second) == (1, 2)   # 4 and 5 are not in both
     assert bench.discordant_collisions(second, first) == (2, 1)
     assert bench.discordant_collisions({}, second) == (0, 0)
+
+
+def test_monte_carlo_seeds_parse_strictly_and_name_themselves():
+    mc = _import_benchmark("monte_carlo")
+    assert mc.parse_seeds("103, 2,410") == [103, 2, 410]
+    for bad in ("", "3,", "3,-1", "a", "2.5", "4,4"):
+        with pytest.raises(ValueError, match="seed is listed twice|integers >= 0"):
+            mc.parse_seeds(bad)
+    assert mc._seeds_line([5, 6, 7]) == "3 layouts from seed 5"
+    assert mc._seeds_line([103, 2]) == "2 layouts, seeds 103,2"
