@@ -7,6 +7,7 @@ with one fault injected per row (see ``alphaadj_drake.experiments.fault_matrix``
 4 s into the run (about 20 s).
 
     python3 benchmarks/fault_matrix.py [--env warehouse] [--wall] [--faults down slow ...]
+        [--params FILE]
 
 Prints a Markdown table (fault x scenario: outcome, min margin, stale fraction, hard-cap
 fraction, VLM valid/invalid, client errors, the checks) and exits 1 if any cell fails.
@@ -22,7 +23,9 @@ import time
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from alphaadj_drake.cli.common import load_params  # noqa: E402
 from alphaadj_drake.experiments.fault_matrix import (  # noqa: E402
+    fault_params,
     format_fault_table,
     load_vision_model,
     run_fault_cell,
@@ -43,10 +46,18 @@ def main(argv=None) -> int:
                              "(default 0.5 s; 0.25 s for 'slow')")
     parser.add_argument("--wall", action="store_true",
                         help="add one wall-mode cell: killed 4 s in, frontal scenario")
+    parser.add_argument("--params", default=None, metavar="FILE",
+                        help="YAML overrides of AlphaAdjParams, as for alphaadj run, for every "
+                             "cell (latency.timeout_s stays the matrix's 2.0 s)")
     args = parser.parse_args(argv)
+    try:
+        params = fault_params(base=load_params(args.params))
+    except ValueError as e:
+        parser.error(str(e))
 
     model, note = load_vision_model()
-    print(f"vision model behind the server: {note}; env {args.env}; latency modeled "
+    print(f"vision model behind the server: {note}; env {args.env}; params "
+          f"{args.params or 'defaults'}; latency modeled "
           f"(block waits <= 2.0 s, client timeout {args.client_timeout or '0.5 (slow: 0.25)'} s)", flush=True)
     started = time.perf_counter()
 
@@ -56,10 +67,12 @@ def main(argv=None) -> int:
               flush=True)
 
     cells = run_fault_matrix(model, args.faults, args.scenarios, env=args.env,
-                             client_timeout_s=args.client_timeout, progress=progress)
+                             client_timeout_s=args.client_timeout, progress=progress,
+                             params=params)
     if args.wall:
         cell = run_fault_cell("killed", "frontal", model, env=args.env, latency="wall",
-                              kill_after_s=4.0, client_timeout_s=args.client_timeout)
+                              kill_after_s=4.0, client_timeout_s=args.client_timeout,
+                              params=params)
         progress(cell)
         cells.append(cell)
     model.close()

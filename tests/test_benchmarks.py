@@ -99,3 +99,12 @@ def test_monte_carlo_seeds_parse_strictly_and_name_themselves():
             mc.parse_seeds(bad)
     assert mc._seeds_line([5, 6, 7]) == "3 layouts from seed 5"
     assert mc._seeds_line([103, 2]) == "2 layouts, seeds 103,2"
+
+
+def test_fault_matrix_refuses_a_bad_params_file_by_its_field(tmp_path, capsys):
+    bench = _import_benchmark("fault_matrix")
+    bad = tmp_path / "p.yaml"
+    bad.write_text("unicycle: {yield_straight: maybe}\n")
+    with pytest.raises(SystemExit):
+        bench.main(["--params", str(bad)])
+    assert "unicycle.yield_straight" in capsys.readouterr().err

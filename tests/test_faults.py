@@ -111,6 +111,21 @@ def test_killed_server_answers_n_then_refuses(vision_model):
     assert {r.error for r in results[2:]} == {"connection"}
 
 
+def test_fault_params_copy_the_base_and_set_only_the_blocks_wait():
+    from alphaadj_drake.experiments.fault_matrix import fault_params
+    from alphaadj_drake.params import AlphaAdjParams
+
+    base = AlphaAdjParams()
+    base.unicycle.yield_straight = not base.unicycle.yield_straight
+    base.latency.timeout_s = 7.0
+    p = fault_params(2.5, base=base)
+    assert p.latency.timeout_s == 2.5 and base.latency.timeout_s == 7.0   # base untouched
+    assert p.unicycle.yield_straight == base.unicycle.yield_straight
+    assert p.cap == base.cap and p.unicycle == base.unicycle
+    assert fault_params().latency.timeout_s == 2.0
+    assert fault_params().unicycle == AlphaAdjParams().unicycle
+
+
 def test_unknown_fault_is_a_clear_error():
     with pytest.raises(ValueError, match="fault must be one of"):
         FaultServer("flaky", OracleRiskModel())

@@ -8,6 +8,7 @@ hard cap in force where no valid estimate is held.
 
 from __future__ import annotations
 
+import copy
 import dataclasses as dc
 import math
 import time
@@ -63,9 +64,11 @@ def cell_seed(fault: str, scenario: str) -> int:
     return zlib.crc32(f"{fault}/{scenario}".encode()) % 10_000
 
 
-def fault_params(block_timeout_s: float = 2.0) -> AlphaAdjParams:
-    """The default parameters with the block's wait bound set (modeled mode waits this long)."""
-    p = AlphaAdjParams()
+def fault_params(block_timeout_s: float = 2.0,
+                 base: Optional[AlphaAdjParams] = None) -> AlphaAdjParams:
+    """``base`` (default: the defaults), copied, with the block's wait bound set (modeled mode
+    waits this long)."""
+    p = copy.deepcopy(base) if base is not None else AlphaAdjParams()
     p.latency.timeout_s = block_timeout_s
     return p.validate()
 
