@@ -109,10 +109,10 @@ class UnicycleParams:
     # the QP's point barrier, not the speed filter, shapes the path).
     safe_margin: float = 0.05
     # 'executable': while the command backs the base and an obstacle closes on it, drop the
-    # nominal's sideways pull (CbfQpController's yield_straight). Off by default: session 11
-    # measured it on the Monte-Carlo, the paper's suite (AlphaAdj) and the fault matrix only
+    # nominal's sideways pull (CbfQpController's yield_straight). On by default since session
+    # 12: on the 1000 Monte-Carlo layouts 1 collision without a faster mover against 5
     # (README, Results).
-    yield_straight: bool = False
+    yield_straight: bool = True
 
     def validate(self) -> None:
         if self.mode not in UNICYCLE_MODES:

@@ -110,8 +110,8 @@ def test_nothing_changes_while_the_base_drives_forward():
     np.testing.assert_array_equal(off[0], on[0])
 
 
-def test_yield_straight_is_refused_without_the_wheel_box_and_off_by_default():
-    assert AlphaAdjParams().unicycle.yield_straight is False
+def test_yield_straight_is_refused_without_the_wheel_box_and_on_by_default():
+    assert AlphaAdjParams().unicycle.yield_straight is True
     with pytest.raises(ValueError, match="yield_straight needs wheel_limits"):
         CbfQpController([0.3], 0.3, 0.15, 0.5, lookahead=0.1, yield_straight=True)
     CbfQpController([0.3], 0.3, 0.15, 0.5, lookahead=0.1, yield_straight=True,
