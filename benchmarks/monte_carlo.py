@@ -49,8 +49,8 @@ from alphaadj_drake.scenarios.schema import ENVIRONMENTS  # noqa: E402
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--layouts", type=int, default=1000)
-    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--layouts", type=int, default=None, help="default 1000")
+    parser.add_argument("--first-seed", type=int, default=None, help="default 0")
     parser.add_argument("--seeds", default=None, metavar="LIST",
                         help="comma-separated layout seeds to run instead of --layouts from "
                              "--first-seed (e.g. the collision seeds of an earlier run)")
@@ -74,11 +74,15 @@ def main(argv=None) -> int:
                         help="YAML overrides of AlphaAdjParams, as for alphaadj run (e.g. "
                              "unicycle: {mode: heading}, the paper's conversion); default: the defaults")
     args = parser.parse_args(argv)
-    if args.layouts < 1 or args.jobs < 1:
-        parser.error("--layouts and --jobs must be >= 1")
+    if args.seeds is not None and (args.layouts is not None or args.first_seed is not None):
+        parser.error("give --seeds or --layouts/--first-seed, not both")
+    layouts = 1000 if args.layouts is None else args.layouts
+    first_seed = 0 if args.first_seed is None else args.first_seed
+    if layouts < 1 or args.jobs < 1 or first_seed < 0:
+        parser.error("--layouts and --jobs must be >= 1, --first-seed >= 0")
     try:
         seeds = (parse_seeds(args.seeds) if args.seeds is not None
-                 else list(range(args.first_seed, args.first_seed + args.layouts)))
+                 else list(range(first_seed, first_seed + layouts)))
     except ValueError as e:
         parser.error(f"--seeds: {e}")
     try:

@@ -108,3 +108,13 @@ def test_fault_matrix_refuses_a_bad_params_file_by_its_field(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--params", str(bad)])
     assert "unicycle.yield_straight" in capsys.readouterr().err
+
+
+def test_monte_carlo_refuses_seeds_with_a_layout_range(capsys):
+    mc = _import_benchmark("monte_carlo")
+    for argv in (["--seeds", "3", "--layouts", "5"], ["--seeds", "3", "--first-seed", "0"],
+                 ["--first-seed", "-1"], ["--seeds", "3,x"]):
+        with pytest.raises(SystemExit):
+            mc.main(argv)
+    err = capsys.readouterr().err
+    assert "not both" in err and "--first-seed >= 0" in err and "--seeds: give" in err
