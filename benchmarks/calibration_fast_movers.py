@@ -59,6 +59,7 @@ def main(argv=None) -> int:
         for (label, *_), row in zip(PARAMETER_SETS, rows, strict=True):
             print(f"| {method} | {label} | {row.cells()} |")
         paired[method] = rows
+    print()
     for method, rows in paired.items():
         print(f"{method}: mean time over the {rows[0].common_layouts} layouts every set finished")
     # The sets run on the same layouts: the pairs that tell them apart are the discordant ones.

@@ -51,9 +51,13 @@ def main(argv=None) -> int:
                              "cell (latency.timeout_s stays the matrix's 2.0 s)")
     args = parser.parse_args(argv)
     try:
-        params = fault_params(base=load_params(args.params))
+        loaded = load_params(args.params)
     except ValueError as e:
         parser.error(str(e))
+    params = fault_params(base=loaded)
+    if loaded.latency.timeout_s != params.latency.timeout_s:
+        print(f"--params: latency.timeout_s {loaded.latency.timeout_s} in the file is replaced "
+              f"by the matrix's {params.latency.timeout_s} s (the faults are timed against it)")
 
     model, note = load_vision_model()
     print(f"vision model behind the server: {note}; env {args.env}; params "

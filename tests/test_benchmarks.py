@@ -101,6 +101,29 @@ def test_monte_carlo_seeds_parse_strictly_and_name_themselves():
     assert mc._seeds_line([103, 2]) == "2 layouts, seeds 103,2"
 
 
+def test_fault_matrix_params_reach_every_cell(tmp_path, monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    bench = _import_benchmark("fault_matrix")
+    seen = []
+    cell = SimpleNamespace(passed=True, outcome="goal", fault="killed", scenario="frontal",
+                           wall_s=0.0)
+    monkeypatch.setattr(bench, "load_vision_model",
+                        lambda: (SimpleNamespace(close=lambda: None), "stand-in"))
+    monkeypatch.setattr(bench, "run_fault_matrix",
+                        lambda *a, params, **k: seen.append(("matrix", params)) or [cell])
+    monkeypatch.setattr(bench, "run_fault_cell",
+                        lambda *a, params, **k: seen.append(("wall", params)) or cell)
+    monkeypatch.setattr(bench, "format_fault_table", lambda cells: "")
+    file = tmp_path / "p.yaml"
+    file.write_text("unicycle: {yield_straight: false}\nlatency: {timeout_s: 9.0}\n")
+    assert bench.main(["--params", str(file), "--wall"]) == 0
+    assert [where for where, _ in seen] == ["matrix", "wall"]
+    for _, params in seen:
+        assert params.unicycle.yield_straight is False and params.latency.timeout_s == 2.0
+    assert "latency.timeout_s 9.0 in the file is replaced" in capsys.readouterr().out
+
+
 def test_fault_matrix_refuses_a_bad_params_file_by_its_field(tmp_path, capsys):
     bench = _import_benchmark("fault_matrix")
     bad = tmp_path / "p.yaml"
@@ -112,9 +135,10 @@ def test_fault_matrix_refuses_a_bad_params_file_by_its_field(tmp_path, capsys):
 
 def test_monte_carlo_refuses_seeds_with_a_layout_range(capsys):
     mc = _import_benchmark("monte_carlo")
-    for argv in (["--seeds", "3", "--layouts", "5"], ["--seeds", "3", "--first-seed", "0"],
-                 ["--first-seed", "-1"], ["--seeds", "3,x"]):
-        with pytest.raises(SystemExit):
+    for argv, message in ((["--seeds", "3", "--layouts", "5"], "not both"),
+                          (["--seeds", "3", "--first-seed", "0"], "not both"),
+                          (["--first-seed", "-1"], "--first-seed >= 0"),
+                          (["--seeds", "3,x"], "--seeds: give")):
+        with pytest.raises(SystemExit) as exit_:
             mc.main(argv)
-    err = capsys.readouterr().err
-    assert "not both" in err and "--first-seed >= 0" in err and "--seeds: give" in err
+        assert exit_.value.code == 2 and message in capsys.readouterr().err

@@ -196,5 +196,5 @@ def test_stage_rows_print_their_counts_time_and_margin_with_a_dash_where_none_fi
     empty = cal.StageRow(cal.Candidate("gamma", (("risk_map.gamma", 2.0),)), errors=4)
     assert empty.cells() == "0 | 0 | 4 | - | -"
     table = cal._table([row, empty], chosen=row)
-    assert table[2].endswith(f"| 10 | {row.cells()} | chosen |")
-    assert table[3].endswith(f"| 0 | {empty.cells()} |  |")
+    assert table[2] == "| risk_map.gamma 1.5 | 10 | 2 | 3 | 0 | 21.46 | 0.123 | chosen |"
+    assert table[3] == "| risk_map.gamma 2 | 0 | 0 | 0 | 4 | - | - |  |"

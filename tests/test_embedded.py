@@ -189,15 +189,41 @@ def test_labelled_captures_yields_n_free_labelled_poses_from_the_seeded_stream()
         for ob in scene.obstacles:   # a free pose: the robot's circle clears every footprint
             assert np.hypot(*(pose[:2] - np.asarray(ob.center))) > ob.radius + robot.radius \
                 or ob.is_moving
-    # The same stream gives the same captures, and a longer draw extends a shorter one.
-    for a, b in zip(five, draw(8)[:5], strict=True):
-        assert np.array_equal(a[0], b[0]) and np.array_equal(a[2], b[2])
-        assert (a[1], a[3], a[4].risk) == (b[1], b[3], b[4].risk)
+    # The loop it replaced in render_scene_frames: the same captures, and the stream left in
+    # the same state.
+    for seed in (7, 8, 9):
+        rng_old, rng_new = np.random.default_rng(seed), np.random.default_rng(seed)
+        old = []
+        for _ in range(50 * 4):
+            if len(old) == 4:
+                break
+            capture = td.random_capture(rng_old, scene, robot.radius)
+            if capture is None:
+                continue
+            old.append((*capture, td.random_speed(rng_old)))
+        new = list(td.labelled_captures(rng_new, scene, 4, robot, padding, plan))
+        assert len(new) == len(old) == 4
+        for (pose, t, trig, speed), got in zip(old, new, strict=True):
+            assert np.array_equal(pose, got[0]) and np.array_equal(trig, got[2])
+            assert (t, speed) == (got[1], got[3])
+        assert rng_old.uniform() == rng_new.uniform()
     boxed = Scenario(name="b", goal=[9.0, 0.0], obstacles=[
         Obstacle(center=[x, y], radius=0.6) for x in np.arange(-1.0, 10.5, 1.0)
         for y in np.arange(-2.0, 2.5, 1.0)])
-    assert list(td.labelled_captures(np.random.default_rng(0), boxed, 3, robot, padding,
-                                     plan)) == []   # no free pose: it gives up after 150 draws
+    calls = []
+    real = td.random_capture
+
+    def counted(*args):
+        calls.append(1)
+        return real(*args)
+
+    td.random_capture = counted
+    try:
+        none = list(td.labelled_captures(np.random.default_rng(0), boxed, 3, robot, padding,
+                                         plan))
+    finally:
+        td.random_capture = real
+    assert none == [] and len(calls) == 150    # no free pose: it gives up after 50 n draws
 
 
 def _person(motion):

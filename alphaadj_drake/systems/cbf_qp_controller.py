@@ -540,7 +540,9 @@ class CbfQpController(LeafSystem):
     forward part is negative, whether the barriers or the one-step box make it so) and an
     obstacle closes on p_l (closing_on), the QP is solved again with u_nom along the heading
     (along_heading), so the base does not turn for the nominal while it backs; the second
-    answer is taken where it is SOLVED or has the first one's status.
+    answer is taken where it is SOLVED or has the first one's status. The constructor's
+    default is off (it needs ``wheel_limits``); ``from_params`` passes
+    ``unicycle.yield_straight``, on by default, in the executable mode.
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
