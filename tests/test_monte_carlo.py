@@ -134,7 +134,7 @@ def test_no_layout_collides(batch):
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "finding: the paper's 'heading' conversion collides on the same 50 layouts (it drives in "
     "while it turns toward a u_safe that points away; on 1000 layouts of every family 128 "
-    "collisions, 40 without a faster mover, against the default's 70 and 11: README)"))
+    "collisions, 40 without a faster mover, against the default's 49 and 1: README)"))
 def test_no_layout_collides_with_the_papers_heading_conversion():
     params = AlphaAdjParams()
     params.unicycle.mode = "heading"
