@@ -123,3 +123,16 @@ def test_yield_straight_is_refused_without_the_wheel_box_and_on_by_default():
     params.unicycle.yield_straight = "yes"
     with pytest.raises(ValueError, match="unicycle.yield_straight must be true or false"):
         params.validate()
+
+
+def test_where_both_solves_fall_back_the_escape_weights_are_computed_once(monkeypatch):
+    calls = []
+    weights = CbfQpController._escape_weights
+    monkeypatch.setattr(CbfQpController, "_escape_weights",
+                        lambda self, x, c: calls.append(1) or weights(self, x, c))
+    # Backing and turning while a mover closes fast from 0.14 m: infeasible, so both the
+    # first solve and the yield re-solve run the relaxed fallback.
+    u, status, forward, _ = _answer(_controller(True), [-0.1, 0.9], [-0.5, 0.0], heading=0.0,
+                                    obstacle_x=1.46)
+    assert status == QpStatus.FALLBACK_ESCAPE and forward < 0.0
+    assert len(calls) == 1

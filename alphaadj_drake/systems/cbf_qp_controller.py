@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import enum
+import functools
 import math
 
 import numpy as np
@@ -651,7 +652,8 @@ class CbfQpController(LeafSystem):
             if self._limits is not None:
                 lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
                 box = (np.array([[c, s], [-s, c]]), lo, hi)
-        weights = lambda: self._escape_weights(x, centers)  # noqa: E731
+        # Called only by the fallback, at most once per step (the re-solve below reuses it).
+        weights = functools.cache(lambda: self._escape_weights(x, centers))
         u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum,
                                  alpha, box, weights)
         if self._yield_straight and box is not None and c * u[0] + s * u[1] < 0.0 \
