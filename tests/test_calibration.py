@@ -86,6 +86,7 @@ def test_has_faster_mover_compares_the_peak_speed_with_v_max():
     assert scene(0.51).has_mover_faster_than(0.5) and not scene(0.5).has_mover_faster_than(0.5)
     assert not Scenario(obstacles=[]).has_mover_faster_than(0.0)
 
+
 def _row(value, collisions=0, timeouts=0, time=20.0, errors=0):
     return cal.StageRow(cal.Candidate("gamma", (("risk_map.gamma", value),)), rollouts=10,
                         collisions=collisions, timeouts=timeouts, errors=errors,
