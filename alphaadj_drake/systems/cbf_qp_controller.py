@@ -454,6 +454,12 @@ def _box_floats(box):
             np.asarray(box[2], float).tolist())
 
 
+def _forward_part(box, u) -> float:
+    """u's component along the heading, the first row of a box's R^T."""
+    c, s = box[0][0].tolist()
+    return c * float(u[0]) + s * float(u[1])
+
+
 def _brake(box):
     """u = 0, or with a wheel box its point nearest to a stop (the hardest reachable braking)."""
     if box is None:
@@ -520,6 +526,23 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     if u is None:
         u = _brake(box)
     return u, status
+
+
+@dc.dataclass(frozen=True)
+class CbfProgram:
+    """What CbfQpController solves at one step: solve_cbf_qp's arguments (``p`` the guarded
+    point, ``box`` None or (R^T, lo, hi)), the heading, the robot state and the cone's radius."""
+
+    p: np.ndarray
+    u_nom: np.ndarray
+    centers: np.ndarray
+    velocities: np.ndarray
+    radii_sum: np.ndarray
+    alpha: float
+    box: tuple | None
+    heading: float
+    state: np.ndarray
+    v_max: float
 
 
 class CbfQpController(LeafSystem):
@@ -638,27 +661,34 @@ class CbfQpController(LeafSystem):
             velocities = np.zeros_like(velocities)
         return centers, velocities
 
-    def _calc_solution(self, context, value):
+    def program(self, context) -> CbfProgram:
+        """The program this controller solves at ``context`` (its inputs there)."""
         x = self._state.Eval(context)
         centers, velocities = self._obstacles_seen(context)
-        u_nom = self._u_nom.Eval(context)
-        alpha = float(self._alpha.Eval(context)[0])
         p = np.asarray(x[:2], float)
-        box = None
+        psi, box = float(x[2]), None
         if self._lookahead > 0.0:
-            psi = float(x[2])   # math.cos raises on inf; NaN makes solve_cbf_qp say BAD_INPUT
+            # math.cos raises on inf; NaN makes solve_cbf_qp say BAD_INPUT
             c, s = (math.cos(psi), math.sin(psi)) if math.isfinite(psi) else (math.nan, math.nan)
             p = p + self._lookahead * np.array([c, s])
             if self._limits is not None:
                 lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
                 box = (np.array([[c, s], [-s, c]]), lo, hi)
+        return CbfProgram(p, np.asarray(self._u_nom.Eval(context), float), centers, velocities,
+                          self._radii_sum, float(self._alpha.Eval(context)[0]), box, psi,
+                          np.asarray(x, float), self._qp.v_max)
+
+    def _calc_solution(self, context, value):
+        prog = self.program(context)
+        p, u_nom, centers, velocities, alpha, box = (prog.p, prog.u_nom, prog.centers,
+                                                     prog.velocities, prog.alpha, prog.box)
         # Called only by the fallback, at most once per step (the re-solve below reuses it).
-        weights = functools.cache(lambda: self._escape_weights(x, centers))
+        weights = functools.cache(lambda: self._escape_weights(prog.state, centers))
         u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum,
                                  alpha, box, weights)
-        if self._yield_straight and box is not None and c * u[0] + s * u[1] < 0.0 \
+        if self._yield_straight and box is not None and _forward_part(box, u) < 0.0 \
                 and closing_on(p, centers, velocities, self._radii_sum):
-            u2, status2 = solve_cbf_qp(self._qp, p, along_heading(u_nom, psi), centers,
+            u2, status2 = solve_cbf_qp(self._qp, p, along_heading(u_nom, prog.heading), centers,
                                        velocities, self._radii_sum, alpha, box, weights)
             if status2 == QpStatus.SOLVED or status2 == status:
                 u, status = u2, status2
