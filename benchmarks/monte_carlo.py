@@ -10,7 +10,8 @@ embedded weights do not load); env 'toy' by default (the camera sees the toy flo
 warehouse is slower to render). Spread over a spawn-context process pool (--jobs 2).
 Prints the outcomes (overall, per family, and split by "movers never faster than v_max"),
 the collision attribution labels, the QP-failure rate and every rollout with a non-SOLVED
-status, each timeout's remaining distance to the goal, the minimum h and clearance, the
+status, the audit of those steps (each rebuilt from the record; HiGHS says whether the program
+was feasible, so whether a fallback was forced; --no-qp-audit skips it), each timeout's remaining distance to the goal, the minimum h and clearance, the
 SceneGraph signed-distance cross-check on sampled states, and an analysis of every
 collision. --starts all adds starts facing away from the goal and starts 0.05-0.2 m from an
 obstacle (in turn, once per round of families). --compare-fixed also runs fixed_min and
@@ -68,6 +69,9 @@ def main(argv=None) -> int:
                              "the goal), close (an obstacle 0.05-0.2 m from the robot)")
     parser.add_argument("--compare-fixed", action="store_true",
                         help="also run fixed_min and fixed_max on the same layouts")
+    parser.add_argument("--no-qp-audit", action="store_true",
+                        help="skip the feasibility audit of the non-SOLVED QP steps "
+                             "(experiments/qp_audit.py; a few ms per audited step)")
     parser.add_argument("--json", default=None, metavar="FILE",
                         help="also write the summary and per-layout rows as JSON")
     parser.add_argument("--params", default=None, metavar="FILE",
@@ -117,7 +121,7 @@ def main(argv=None) -> int:
                               env=args.env, jobs=args.jobs, method=args.method,
                               xcheck_states=args.xcheck_states, progress=progress,
                               families=families, compare=compare, starts=starts,
-                              params=params)
+                              params=params, qp_audit=not args.no_qp_audit)
     by_method = {m: [r for r in results if r.method == m] for m in (args.method, *compare)}
     summary = summarize(by_method.pop(args.method), by_method or None)
     print(format_summary(summary))

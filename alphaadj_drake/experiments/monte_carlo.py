@@ -13,8 +13,9 @@ closest approach, the last step and a few seeded others. A collision is attribut
 :func:`~alphaadj_drake.diagrams.collision_attribution.attribute_collision`.
 :func:`run_monte_carlo` spreads layouts (and the methods compared) over a spawn-context
 process pool; :func:`summarize` gives the collision rates (overall, per family, with and
-without a mover faster than v_max), the attribution labels, the non-SOLVED QP statuses,
-the timeouts' remaining distances, the minimum h and clearance, the cross-check agreement
+without a mover faster than v_max), the attribution labels, the non-SOLVED QP statuses
+and their audit (each rebuilt from the record and checked for feasibility by another solver:
+:mod:`~alphaadj_drake.experiments.qp_audit`), the timeouts' remaining distances, the minimum h and clearance, the cross-check agreement
 and, with fixed-alpha results to compare, where AlphaAdj collides and both fixed alphas
 reach the goal.
 """
@@ -51,6 +52,7 @@ from alphaadj_drake.experiments.layouts import (  # noqa: F401  (re-exported)
     static_path_length,
 )
 from alphaadj_drake.experiments.pool import map_unordered
+from alphaadj_drake.experiments.qp_audit import FEASIBLE_MARGIN_MPS, QpAudit, audit_rollout
 from alphaadj_drake.params import CONTROL_DT, AlphaAdjParams
 from alphaadj_drake.scenarios.schema import Scenario
 
@@ -173,6 +175,7 @@ class LayoutResult:
     max_steps: int = 0                 # the layout's step budget
     goal_distance_m: float = math.nan  # robot centre to goal at the end
     attribution: dict = dc.field(default_factory=lambda: dict.fromkeys(ATTRIBUTION_KEYS))
+    qp_audit: QpAudit = dc.field(default_factory=QpAudit)   # its non-SOLVED steps, checked
 
 
 def collision_analysis(traj: dict, scenario: Scenario, robot_radius: float,
@@ -221,9 +224,10 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
                method: str = "alphaadj", spec: LayoutSpec = LayoutSpec(),
                params: Optional[AlphaAdjParams] = None, model=None,
                xcheck_states: Optional[int] = 4, families: Sequence[str] = ("scatter",),
-               starts: Sequence[str] = ("plain",)) -> LayoutResult:
+               starts: Sequence[str] = ("plain",), qp_audit: bool = True) -> LayoutResult:
     """Simulate the layout of ``seed`` (family :func:`family_of`, start :func:`start_of`)
-    and cross-check it (see the module doc); ``xcheck_states=None`` skips the cross-check."""
+    and cross-check it (see the module doc); ``xcheck_states=None`` skips the cross-check,
+    ``qp_audit=False`` the feasibility audit of the non-SOLVED steps (qp_audit.py)."""
     from alphaadj_drake.diagrams.navigation import parse_method
     from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
 
@@ -245,6 +249,8 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
     xcheck = (cross_check(traj, scenario, env, robot_radius, seed, xcheck_states)
               if xcheck_states is not None else CrossCheck())
     step = int(m["steps"])
+    audit = (audit_rollout(traj, [ob.radius for ob in scenario.obstacles], params, step)
+             if qp_audit else QpAudit())
     collision = (collision_analysis(traj, scenario, robot_radius, params.cbf.v_max, step)
                  if m["outcome"] == "collision" else None)
     if all(k in m for k in ATTRIBUTION_KEYS):
@@ -265,7 +271,7 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
         family=family, start=start, method=method, max_steps=scenario.max_steps,
         goal_distance_m=float(np.hypot(traj["x"][step] - scenario.goal[0],
                                        traj["y"][step] - scenario.goal[1])),
-        attribution=attribution)
+        attribution=attribution, qp_audit=audit)
 
 
 def _run_task(task: tuple) -> LayoutResult:
@@ -304,10 +310,12 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
                     params: Optional[AlphaAdjParams] = None,
                     progress: Optional[Callable[[LayoutResult], None]] = None,
                     families: Sequence[str] = ("scatter",), compare: Sequence[str] = (),
-                    starts: Sequence[str] = ("plain",)) -> list[LayoutResult]:
+                    starts: Sequence[str] = ("plain",),
+                    qp_audit: bool = True) -> list[LayoutResult]:
     """Every layout of ``seeds`` with ``method`` and then each of ``compare`` (on the same
     layouts, without the cross-check), on ``jobs`` spawn-context processes (jobs=1:
-    in-process); sorted by method (in that order), then seed."""
+    in-process); sorted by method (in that order), then seed. ``qp_audit`` audits every
+    rollout's non-SOLVED steps (qp_audit.py)."""
     seeds = [int(s) for s in seeds]
     families, starts = tuple(families), tuple(starts)
     for f in families:
@@ -319,7 +327,7 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
     methods = (method, *[m for m in compare if m != method])
     tasks = [(s, dict(risk=risk, env=env, latency=latency, spec=spec, method=m, params=params,
                       xcheck_states=xcheck_states if m == method else None, families=families,
-                      starts=starts))
+                      starts=starts, qp_audit=qp_audit))
              for m in methods for s in seeds]
     results = []
     if jobs <= 1:
@@ -380,6 +388,9 @@ def summarize(results: Sequence[LayoutResult],
         by_family[r.family].append(r)
         by_start[r.start].append(r)
     labels = Counter(r.attribution.get("collision_label") for r in collisions)
+    audit = QpAudit()
+    for r in ok:
+        audit = audit.merge(r.qp_audit)
     non_solved = defaultdict(list)
     for r in ok:
         for status, count in r.qp_status_counts.items():
@@ -409,6 +420,9 @@ def summarize(results: Sequence[LayoutResult],
         "qp_status_counts": dict(sum((Counter(r.qp_status_counts) for r in ok), Counter())),
         # status -> [(seed, steps)], the rollouts with non-SOLVED steps
         "qp_non_solved": {s: v for s, v in sorted(non_solved.items())},
+        "qp_audit": dc.asdict(audit),
+        "qp_false_fallback_seeds": [r.seed for r in ok if r.qp_audit.false_fallbacks],
+        "qp_not_reproduced_seeds": [r.seed for r in ok if r.qp_audit.not_reproduced],
         "timeouts": {r.seed: round(r.goal_distance_m, 3) for r in ok if r.outcome == "timeout"},
         "min_h": min((r.min_h for r in ok), default=math.nan),
         "min_h_seed": min(ok, key=lambda r: r.min_h).seed if ok else None,
@@ -433,6 +447,21 @@ def summarize(results: Sequence[LayoutResult],
 
 def _outcomes(d: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(d.items())) or "-"
+
+
+def format_audit(s: dict) -> str:
+    """The summary's line on the audit of the non-SOLVED steps."""
+    a = s["qp_audit"]
+    if not a["non_solved_steps"]:
+        return "QP audit: no non-SOLVED step to audit"
+    return (f"QP audit of the {a['non_solved_steps']} non-SOLVED steps (each rebuilt from the "
+            f"record; feasibility by HiGHS): {a['audited_steps']} audited, "
+            f"{a['false_fallbacks']} on feasible problems (margin > {FEASIBLE_MARGIN_MPS:g} m/s)"
+            + (f", seeds {s['qp_false_fallback_seeds']}" if s["qp_false_fallback_seeds"] else "")
+            + f", {a['borderline']} borderline; largest margin {a['max_margin_mps']:.3g} m/s; "
+            f"{a['not_reproduced']} not reproduced by the rebuilt controller"
+            + (f" (seeds {s['qp_not_reproduced_seeds']})" if s["qp_not_reproduced_seeds"]
+               else ""))
 
 
 def format_summary(s: dict) -> str:
@@ -470,6 +499,7 @@ def format_summary(s: dict) -> str:
     for status, rows in s["qp_non_solved"].items():
         lines.append(f"  status {status} in {len(rows)} rollouts (seed, steps): {rows[:20]}"
                      + (" ..." if len(rows) > 20 else ""))
+    lines.append(format_audit(s))
     if s["timeouts"]:
         lines.append(f"timeouts ({len(s['timeouts'])}), seed: remaining distance to the goal "
                      f"(m): {s['timeouts']}")
