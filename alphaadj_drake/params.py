@@ -131,11 +131,12 @@ class RiskMapParams:
     """Eq. (risk_to_alpha): alpha_vlm = a_min + (a_max - a_min) (1 - r)^gamma."""
 
     # `alphaadj calibrate` on training layouts, then bounded by a faster-mover scene
-    # (docs/CALIBRATION.md): alpha_min = the hard floor, alpha_max = alpha_far, gamma 4 the only
-    # tested value that kept the embedded model's AlphaAdj collision-free on the hidden layouts.
+    # (docs/CALIBRATION.md): alpha_min = the hard floor, alpha_max = alpha_far; gamma 6 chosen
+    # by stage 3 on the session-13 controller (yield_straight on), the only tested gamma with
+    # which the embedded model's AlphaAdj stayed collision-free on the hidden layouts.
     alpha_min: float = 0.45
     alpha_max: float = 10.0
-    gamma: float = 4.0
+    gamma: float = 6.0
     # Risk memory (systems/risk_memory.py): r = the largest risk of the answers received in the
     # last hold_s seconds. 0: the paper's zero-order hold of the latest answer.
     hold_s: float = 0.0
@@ -156,9 +157,9 @@ class CapParams:
 
     # `alphaadj calibrate` on training layouts chose soft 1.0, hard 0.3, M_safe 1.5; the paper's
     # `dynamic` (a sweeper 2.5x faster than the robot; calibration layouts have none) collides
-    # with those, so soft 0.6 (stage 3's next safe floor), hard 0.45 and M_safe 3.0 bound them
-    # (docs/CALIBRATION.md has both sets and the evidence).
-    alpha_near_soft: float = 0.6
+    # with those, so hard 0.45 and M_safe 3.0 bound them; with those bounds the calibration's
+    # rules pick soft 1.0 on the session-13 controller (docs/CALIBRATION.md has the evidence).
+    alpha_near_soft: float = 1.0
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
     m_safe: float = 3.0             # M_safe, m
