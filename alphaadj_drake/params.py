@@ -132,8 +132,8 @@ class RiskMapParams:
 
     # `alphaadj calibrate` on training layouts, then bounded by a faster-mover scene
     # (docs/CALIBRATION.md): alpha_min = the hard floor, alpha_max = alpha_far; gamma 6 chosen
-    # by stage 3 on the session-13 controller (yield_straight on), the only tested gamma with
-    # which the embedded model's AlphaAdj stayed collision-free on the hidden layouts.
+    # by stage 3 on the session-13 controller (yield_straight on): of the tested 2, 4, 6, 8 only
+    # 6 and 8 kept the embedded model's AlphaAdj collision-free on the hidden layouts.
     alpha_min: float = 0.45
     alpha_max: float = 10.0
     gamma: float = 6.0
@@ -157,9 +157,10 @@ class CapParams:
 
     # `alphaadj calibrate` on training layouts chose soft 1.0, hard 0.3, M_safe 1.5; the paper's
     # `dynamic` (a sweeper 2.5x faster than the robot; calibration layouts have none) collides
-    # with those, so hard 0.45 and M_safe 3.0 bound them; with those bounds the calibration's
-    # rules pick soft 1.0 on the session-13 controller (docs/CALIBRATION.md has the evidence).
-    alpha_near_soft: float = 1.0
+    # with those, so hard 0.45 and M_safe 3.0 bound them. At those, stage 3 on the session-13
+    # controller picks soft 1.0 with gamma 6, which collides in `dynamic` too (2 of 25 warehouse
+    # seeds), so soft 0.6, its next collision-free candidate (docs/CALIBRATION.md).
+    alpha_near_soft: float = 0.6
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
     m_safe: float = 3.0             # M_safe, m
