@@ -109,14 +109,16 @@ def test_batch_runs_every_layout_and_cross_checks_agree(batch):
     assert set(s["qp_status_counts"]) <= {0, 1, 2}       # never a non-finite input
     for r in results:
         assert r.qp_fail_steps == sum(c for k, c in r.qp_status_counts.items() if k != 0)
-        # every non-SOLVED step audited, reproduced by a rebuilt controller, and infeasible
+        # every non-SOLVED step audited and reproduced by a rebuilt controller, none on a
+        # program that a point keeps with room (a false fallback)
         assert r.qp_audit.non_solved_steps == r.qp_audit.audited_steps == r.qp_fail_steps
-        assert r.qp_audit.not_reproduced == r.qp_audit.false_fallbacks == 0
+        assert r.qp_audit.not_reproduced == r.qp_audit.false_fallbacks == r.qp_audit.errors == 0
         if r.outcome == "collision":
             assert r.min_clearance_m < 0.0 and r.collision is not None
         fastest = max(ob.motion.peak_speed() for ob in random_layout(r.seed).obstacles)
         assert r.fast_mover == (fastest > 0.5)
     assert s["layouts_movers_within_v_max"] == sum(not r.fast_mover for r in results)
+    assert s["qp_audit"]["audited_steps"] > 0   # the batch has escapes to audit
 
 
 def test_peak_speed_of_each_motion():

@@ -454,12 +454,13 @@ def format_audit(s: dict) -> str:
     a = s["qp_audit"]
     if not a["non_solved_steps"]:
         return "QP audit: no non-SOLVED step to audit"
+    largest = f"{a['max_margin_mps']:.3g} m/s" if a["audited_steps"] else "none"
     return (f"QP audit of the {a['non_solved_steps']} non-SOLVED steps (each rebuilt from the "
             f"record; feasibility by HiGHS): {a['audited_steps']} audited, "
             f"{a['false_fallbacks']} on feasible problems (margin > {FEASIBLE_MARGIN_MPS:g} m/s)"
             + (f", seeds {s['qp_false_fallback_seeds']}" if s["qp_false_fallback_seeds"] else "")
-            + f", {a['borderline']} borderline; largest margin {a['max_margin_mps']:.3g} m/s; "
-            f"{a['not_reproduced']} not reproduced by the rebuilt controller"
+            + f", {a['borderline']} borderline, {a['errors']} not checkable; largest margin "
+            f"{largest}; {a['not_reproduced']} not reproduced by the rebuilt controller"
             + (f" (seeds {s['qp_not_reproduced_seeds']})" if s["qp_not_reproduced_seeds"]
                else ""))
 

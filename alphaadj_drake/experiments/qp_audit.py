@@ -10,11 +10,12 @@ every recorded step whose status is not SOLVED, :func:`audit_rollout`
    recorded u_safe and status again, so the program audited is the one that ran;
 2. asks a solver the controller does not use (HiGHS, through ``scipy.optimize.linprog``) for
    the largest margin t* by which every unit barrier row can hold at once, within the wheel
-   box and the speed limit (:func:`max_feasible_margin`). t* >= 0 means the QP was feasible.
+   box and the speed limit (:func:`feasibility_margin`, which bounds t* from both sides).
 
-A step counts as a false fallback when t* > FEASIBLE_MARGIN_MPS (the answer check's own
-tolerance, VERIFY_TOL_MPS): there the program had a point that keeps every row with room to
-spare. |t*| <= that tolerance is feasible only within the check's tolerance ("borderline").
+A step counts as a false fallback when a point of the program keeps every row by more than
+FEASIBLE_MARGIN_MPS (the answer check's own tolerance, VERIFY_TOL_MPS), and as infeasible when
+no point keeps them within it; otherwise it is "borderline". A step the audit cannot check (a
+non-finite input, an LP failure) is counted as an error, and the rollout keeps its result.
 """
 
 from __future__ import annotations
@@ -36,27 +37,42 @@ FEASIBLE_MARGIN_MPS = VERIFY_TOL_MPS
 CONE_SIDES = 720   # the speed disc as a circumscribed polygon: at most 5e-6 m/s wider at 0.5 m/s
 
 
-def max_feasible_margin(A, b, v_max: float, box=None, sides: int = CONE_SIDES) -> float:
-    """max t such that some u keeps every row a_j . u >= b_j + t (rows scaled to unit
-    normals), lies in the body box lo <= R^T u <= hi (``box`` = (R^T, lo, hi)) and in the
-    polygon circumscribing ||u|| <= v_max. A zero row 0 . u >= b_j gives t <= -b_j. Rows
-    that hold on the whole disc with room (b_j <= -v_max) are left out, as solve_cbf_qp
-    leaves them out. Without rows: +inf. The polygon is a superset of the disc, so a negative
-    t* proves the program infeasible; a positive one may overstate it by at most
-    v_max (1 / cos(pi / sides) - 1)."""
+@dc.dataclass(frozen=True)
+class Margin:
+    """Bounds on t*, the largest margin by which every row of a program can hold at once."""
+
+    lower: float   # reached by a point of the program (the LP's point pulled onto the disc)
+    upper: float   # the LP's optimum over the circumscribed polygon
+
+    def verdict(self, tol: float = FEASIBLE_MARGIN_MPS) -> str:
+        """'feasible' (a point keeps every row by more than tol), 'infeasible' (none keeps them
+        within tol) or 'borderline'."""
+        if self.lower > tol:
+            return "feasible"
+        return "infeasible" if self.upper < -tol else "borderline"
+
+
+def feasibility_margin(A, b, v_max: float, box=None, sides: int = CONE_SIDES) -> Margin:
+    """Bounds on max t such that some u keeps every row a_j . u >= b_j + t (rows scaled to unit
+    normals), lies in the body box lo <= R^T u <= hi (``box`` = (R^T, lo, hi)) and in the disc
+    ||u|| <= v_max. As in solve_cbf_qp, rows that hold on the whole disc with room
+    (b_j <= -v_max) and zero rows 0 . u >= b_j with b_j <= 0 are left out, and a zero row
+    with b_j > 0 gives t <= -b_j. Without rows: +inf. HiGHS solves the LP with the disc
+    replaced by a circumscribed polygon (left out where the box lies inside the disc, which
+    is then exact), a superset: its optimum is the upper bound; its point pulled onto the
+    disc gives the lower one. They differ by at most v_max (1 / cos(pi / sides) - 1)."""
     from scipy.optimize import linprog
 
     A = np.asarray(A, float).reshape(-1, 2)
     b = np.asarray(b, float).reshape(-1)
     norms = np.hypot(A[:, 0], A[:, 1])
     zero = norms < 1e-9
-    bound = min((-bj for bj in b[zero]), default=math.inf)
-    unit = ~zero
-    A_u, b_u = A[unit] / norms[unit, None], b[unit] / norms[unit]
+    bound = min((-bj for bj in b[zero] if bj > 0.0), default=math.inf)
+    A_u, b_u = A[~zero] / norms[~zero, None], b[~zero] / norms[~zero]
     keep = b_u > -v_max
     A_u, b_u = A_u[keep], b_u[keep]
     if not len(b_u):
-        return bound
+        return Margin(bound, bound)
     # variables (u_x, u_y, t); minimise -t
     rows, rhs = [np.column_stack([-A_u, np.ones(len(b_u))])], [-b_u]
     inside = False
@@ -73,26 +89,36 @@ def max_feasible_margin(A, b, v_max: float, box=None, sides: int = CONE_SIDES) -
     result = linprog(np.array([0.0, 0.0, -1.0]), A_ub=np.vstack(rows), b_ub=np.concatenate(rhs),
                      bounds=[(None, None), (None, None), (None, 2.0 * v_max)], method="highs")
     if result.status != 0:
-        raise RuntimeError(f"max_feasible_margin: HiGHS did not solve ({result.message})")
-    return min(bound, -float(result.fun))
+        raise RuntimeError(f"feasibility_margin: HiGHS did not solve ({result.message})")
+    upper = min(bound, -float(result.fun))
+    u = result.x[:2]
+    lower = float(np.min(A_u @ u - b_u))
+    if not inside:   # pull the point onto the disc along its radius
+        u = u * min(1.0, v_max / max(float(np.hypot(*u)), 1e-300))
+        lower = float(np.min(A_u @ u - b_u))
+        if box is not None and np.any((Rt @ u < lo - 1e-12) | (Rt @ u > hi + 1e-12)):
+            lower = -math.inf   # it left the box: no point to vouch for feasibility
+    return Margin(min(bound, lower, upper), upper)
 
 
-def program_margin(program: CbfProgram) -> float:
-    """max_feasible_margin of the program a CbfQpController solves at one step."""
+def program_margin(program: CbfProgram) -> Margin:
+    """feasibility_margin of the program a CbfQpController solves at one step."""
+    alpha = program.alpha if not program.alpha < 0.0 else 0.0   # as _finite_rows reads it
     rows = np.array(barrier_rows(program.p, program.centers, program.velocities,
-                                 program.radii_sum, max(program.alpha, 0.0))).reshape(-1, 3)
-    return max_feasible_margin(rows[:, :2], rows[:, 2], program.v_max, program.box)
+                                 program.radii_sum, alpha)).reshape(-1, 3)
+    return feasibility_margin(rows[:, :2], rows[:, 2], program.v_max, program.box)
 
 
 @dc.dataclass
 class QpAudit:
     non_solved_steps: int = 0     # recorded steps with a status other than SOLVED
     audited_steps: int = 0        # of those, with finite inputs (BAD_INPUT steps are not)
-    false_fallbacks: int = 0      # feasible with room: t* > FEASIBLE_MARGIN_MPS
-    borderline: int = 0           # |t*| <= FEASIBLE_MARGIN_MPS
+    false_fallbacks: int = 0      # a point keeps every row by more than FEASIBLE_MARGIN_MPS
+    borderline: int = 0           # feasible or not only within FEASIBLE_MARGIN_MPS
     not_reproduced: int = 0       # the rebuilt controller gave another u_safe or status
-    max_margin_mps: float = -math.inf   # the largest t* among the audited steps
-    false_fallback_steps: list = dc.field(default_factory=list)   # the first few
+    errors: int = 0               # steps the audit could not check (non-finite, LP failure)
+    max_margin_mps: float = -math.inf   # the largest upper bound on t* among audited steps
+    false_fallback_steps: list = dc.field(default_factory=list)   # the first few (step, t*)
 
     def merge(self, other: QpAudit) -> QpAudit:
         """The audit of both rollouts together."""
@@ -102,6 +128,7 @@ class QpAudit:
             false_fallbacks=self.false_fallbacks + other.false_fallbacks,
             borderline=self.borderline + other.borderline,
             not_reproduced=self.not_reproduced + other.not_reproduced,
+            errors=self.errors + other.errors,
             max_margin_mps=max(self.max_margin_mps, other.max_margin_mps),
             false_fallback_steps=self.false_fallback_steps + other.false_fallback_steps)
 
@@ -134,15 +161,20 @@ def audit_rollout(traj: dict, radii, params, last_step: int | None = None,
         u, s = u_safe.Eval(context), qp_status.Eval(context)[0]
         if s != status[k] or u[0] != traj["u_safe_x"][k] or u[1] != traj["u_safe_y"][k]:
             audit.not_reproduced += 1
-        if status[k] == float(QpStatus.BAD_INPUT):
+        if status[k] == float(QpStatus.BAD_INPUT) or s == float(QpStatus.BAD_INPUT):
             continue
-        margin = program_margin(cbf.program(context))
+        try:
+            margin = program_margin(cbf.program(context))
+        except (RuntimeError, ValueError):   # an LP failure must not lose the rollout
+            audit.errors += 1
+            continue
         audit.audited_steps += 1
-        audit.max_margin_mps = max(audit.max_margin_mps, margin)
-        if margin > FEASIBLE_MARGIN_MPS:
+        audit.max_margin_mps = max(audit.max_margin_mps, margin.upper)
+        verdict = margin.verdict()
+        if verdict == "feasible":
             audit.false_fallbacks += 1
             if len(audit.false_fallback_steps) < keep_steps:
-                audit.false_fallback_steps.append((int(k), round(margin, 9)))
-        elif margin >= -FEASIBLE_MARGIN_MPS:
+                audit.false_fallback_steps.append((int(k), round(margin.lower, 9)))
+        elif verdict == "borderline":
             audit.borderline += 1
     return audit

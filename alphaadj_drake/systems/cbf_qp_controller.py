@@ -531,7 +531,9 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
 @dc.dataclass(frozen=True)
 class CbfProgram:
     """What CbfQpController solves at one step: solve_cbf_qp's arguments (``p`` the guarded
-    point, ``box`` None or (R^T, lo, hi)), the heading, the robot state and the cone's radius."""
+    point, ``box`` None or (R^T, lo, hi)), the heading, the robot state and ``v_max``, the speed
+    limit its answers are held to (the program's cone, or with a box the cone around it). The
+    arrays may be the controller's own: read them, do not write them."""
 
     p: np.ndarray
     u_nom: np.ndarray
