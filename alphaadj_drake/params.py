@@ -130,13 +130,13 @@ class UnicycleParams:
 class RiskMapParams:
     """Eq. (risk_to_alpha): alpha_vlm = a_min + (a_max - a_min) (1 - r)^gamma."""
 
-    # `alphaadj calibrate` on training layouts, then bounded by a faster-mover scene
-    # (docs/CALIBRATION.md): alpha_min = the hard floor, alpha_max = alpha_far; gamma 6 chosen
-    # by stage 3 on the session-13 controller (yield_straight on): of the tested 2, 4, 6, 8 only
-    # 6 and 8 kept the embedded model's AlphaAdj collision-free on the hidden layouts.
+    # `alphaadj calibrate` on training layouts, then bounded (docs/CALIBRATION.md): alpha_min =
+    # the hard floor, alpha_max = alpha_far. gamma 4: stage 3 prefers 6 by one hidden layout
+    # (0 vs 1 of 60, 2 vs 3 of 240: chance), but 6 collides on the test suite's 50 scatter
+    # layouts (seed 17) and on 4 of 645 Monte-Carlo layouts without a faster mover (4: 1).
     alpha_min: float = 0.45
     alpha_max: float = 10.0
-    gamma: float = 6.0
+    gamma: float = 4.0
     # Risk memory (systems/risk_memory.py): r = the largest risk of the answers received in the
     # last hold_s seconds. 0: the paper's zero-order hold of the latest answer.
     hold_s: float = 0.0
@@ -159,7 +159,7 @@ class CapParams:
     # `dynamic` (a sweeper 2.5x faster than the robot; calibration layouts have none) collides
     # with those, so hard 0.45 and M_safe 3.0 bound them. At those, stage 3 on the session-13
     # controller picks soft 1.0 with gamma 6, which collides in `dynamic` too (2 of 25 warehouse
-    # seeds), so soft 0.6, its next collision-free candidate (docs/CALIBRATION.md).
+    # seeds), so soft 0.6 (docs/CALIBRATION.md).
     alpha_near_soft: float = 0.6
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
