@@ -16,7 +16,9 @@ SceneGraph signed-distance cross-check on sampled states, and an analysis of eve
 collision. --starts all adds starts facing away from the goal and starts 0.05-0.2 m from an
 obstacle (in turn, once per round of families). --compare-fixed also runs fixed_min and
 fixed_max on the same layouts (no camera, no model) and counts the layouts where AlphaAdj
-collides and both reach the goal. --params FILE applies YAML overrides of AlphaAdjParams to
+collides and both reach the goal; --compare-fixed collisions runs them only on the layouts
+where AlphaAdj collided, which gives that count for a fraction of the rollouts (the other
+layouts cannot add to it). --params FILE applies YAML overrides of AlphaAdjParams to
 every method, e.g. `unicycle: {mode: heading_safe}`. --seeds 103,410 runs those layouts only
 (their family and start are the ones they get in the full run), e.g. another --method on an
 earlier run's collision seeds.
@@ -37,6 +39,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 from alphaadj_drake.cli.common import load_params  # noqa: E402
 from alphaadj_drake.experiments.monte_carlo import (  # noqa: E402
     COMPARE_FIXED,
+    COMPARE_ON,
     format_summary,
     parse_families,
     parse_starts,
@@ -67,8 +70,10 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", default="plain",
                         help="'all' or a comma-separated list of plain, away (facing away from "
                              "the goal), close (an obstacle 0.05-0.2 m from the robot)")
-    parser.add_argument("--compare-fixed", action="store_true",
-                        help="also run fixed_min and fixed_max on the same layouts")
+    parser.add_argument("--compare-fixed", nargs="?", const="all", default=None,
+                        choices=COMPARE_ON, metavar="{all,collisions}",
+                        help="also run fixed_min and fixed_max on every layout ('all', the "
+                             "default), or only where AlphaAdj collided ('collisions')")
     parser.add_argument("--no-qp-audit", action="store_true",
                         help="skip the feasibility audit of the non-SOLVED QP steps "
                              "(experiments/qp_audit.py; a few ms per audited step)")
@@ -99,31 +104,38 @@ def main(argv=None) -> int:
     except ValueError as e:
         parser.error(str(e))
     compare = COMPARE_FIXED if args.compare_fixed else ()
-    total = len(seeds) * (1 + len(compare))
+    compare_on = args.compare_fixed or "all"
+    # With 'collisions' the compared rollouts' count is known only after the first pass.
+    total = len(seeds) * (1 + (len(compare) if compare_on == "all" else 0))
 
     risk, note = resolve_risk(args.risk)
     print(f"risk {risk}{' (' + note + ')' if note else ''}; env {args.env}; method "
           f"{args.method}; latency modeled; {_seeds_line(seeds)}; "
           f"families {','.join(families)}; starts {','.join(starts)}; compared: "
-          f"{', '.join(compare) or 'none'}; unicycle {params.unicycle.mode}; params "
+          f"{', '.join(compare) or 'none'}"
+          f"{' (on the collision layouts)' if compare and compare_on == 'collisions' else ''}"
+          f"; unicycle {params.unicycle.mode}; params "
           f"{args.params or 'defaults'} (sha {params_sha(params)}); {args.jobs} processes",
           flush=True)
     started, done = time.perf_counter(), [0]
 
     def progress(_):
         done[0] += 1
-        if done[0] % 50 == 0 or done[0] == total:
+        if done[0] % 50 == 0 or done[0] == total or (done[0] > total and done[0] % 10 == 0):
             rate = done[0] / (time.perf_counter() - started)
-            print(f"  {done[0]}/{total} rollouts, {rate:.2f}/s", file=sys.stderr,
+            count = (f"{done[0]}/{total}" if done[0] <= total
+                     else f"{total}/{total} + {done[0] - total} compared")
+            print(f"  {count} rollouts, {rate:.2f}/s", file=sys.stderr,
                   flush=True)
 
     results = run_monte_carlo(seeds, risk=risk,
                               env=args.env, jobs=args.jobs, method=args.method,
                               xcheck_states=args.xcheck_states, progress=progress,
                               families=families, compare=compare, starts=starts,
-                              params=params, qp_audit=not args.no_qp_audit)
+                              params=params, qp_audit=not args.no_qp_audit,
+                              compare_on=compare_on)
     by_method = {m: [r for r in results if r.method == m] for m in (args.method, *compare)}
-    summary = summarize(by_method.pop(args.method), by_method or None)
+    summary = summarize(by_method.pop(args.method), by_method or None, compare_on)
     print(format_summary(summary))
     print(f"total wall time: {time.perf_counter() - started:.0f} s")
     for r in results:

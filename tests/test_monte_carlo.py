@@ -318,6 +318,39 @@ def test_summary_splits_families_labels_statuses_and_the_fixed_comparison():
     assert "dense" in text and "2: 2.5" in text and "start away" in text
 
 
+def test_compare_on_collisions_runs_the_fixed_alphas_only_where_alphaadj_collided(monkeypatch):
+    """The compared methods run on the main method's collision seeds only, and the summary
+    says so; the count of collisions where both fixed alphas reach the goal is the one the
+    full comparison gives."""
+    import alphaadj_drake.experiments.monte_carlo as mc
+    alphaadj_outcomes = {0: "goal", 1: "collision", 2: "timeout", 3: "collision", 4: "goal"}
+    fixed_outcomes = {"fixed_min": {1: "goal", 3: "timeout"}, "fixed_max": {1: "goal", 3: "goal"}}
+    ran = []
+
+    def fake_run_one(seed, options):
+        ran.append((options["method"], seed))
+        outcome = (alphaadj_outcomes[seed] if options["method"] == "alphaadj"
+                   else fixed_outcomes[options["method"]][seed])
+        return _result(seed, outcome, method=options["method"])
+    monkeypatch.setattr(mc, "_run_one", fake_run_one)
+    monkeypatch.setattr(mc, "_worker_init", lambda risk: None)
+    results = run_monte_carlo(range(5), risk="oracle", jobs=1, compare=("fixed_min", "fixed_max"),
+                              compare_on="collisions")
+    assert ran == [("alphaadj", s) for s in range(5)] + [("fixed_min", 1), ("fixed_min", 3),
+                                                           ("fixed_max", 1), ("fixed_max", 3)]
+    assert [(r.method, r.seed) for r in results] == ran
+    compare = {m: [r for r in results if r.method == m] for m in ("fixed_min", "fixed_max")}
+    s = summarize([r for r in results if r.method == "alphaadj"], compare, "collisions")
+    assert s["collides_where_fixed_reach_goal"] == [1]
+    assert s["compare_on"] == "collisions"
+    text = format_summary(s)
+    assert "compared on the 2 layouts where it collides" in text
+    assert "both reach the goal: 1 [1]" in text
+    with pytest.raises(ValueError, match="compare_on"):
+        run_monte_carlo(range(2), risk="oracle", jobs=1, compare=("fixed_min",),
+                        compare_on="timeouts")
+
+
 @pytest.fixture(scope="module")
 def family_batch():
     return run_monte_carlo(range(5), risk="oracle", env="toy", jobs=1, families=FAMILIES,

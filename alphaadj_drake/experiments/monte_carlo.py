@@ -57,6 +57,9 @@ from alphaadj_drake.params import CONTROL_DT, AlphaAdjParams
 from alphaadj_drake.scenarios.schema import Scenario
 
 COMPARE_FIXED = ("fixed_min", "fixed_max")
+# Where the compared methods run: every layout, or only those where the main method collides
+# (enough for "collides where every compared method reaches the goal", at a fraction of the cost).
+COMPARE_ON = ("all", "collisions")
 
 
 # ---- SceneGraph cross-check ---------------------------------------------------------------
@@ -311,11 +314,12 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
                     progress: Optional[Callable[[LayoutResult], None]] = None,
                     families: Sequence[str] = ("scatter",), compare: Sequence[str] = (),
                     starts: Sequence[str] = ("plain",),
-                    qp_audit: bool = True) -> list[LayoutResult]:
+                    qp_audit: bool = True, compare_on: str = "all") -> list[LayoutResult]:
     """Every layout of ``seeds`` with ``method`` and then each of ``compare`` (on the same
-    layouts, without the cross-check), on ``jobs`` spawn-context processes (jobs=1:
-    in-process); sorted by method (in that order), then seed. ``qp_audit`` audits every
-    rollout's non-SOLVED steps (qp_audit.py)."""
+    layouts, without the cross-check; with ``compare_on="collisions"`` only on those where
+    ``method`` collided), on ``jobs`` spawn-context processes (jobs=1: in-process); sorted by
+    method (in that order), then seed. ``qp_audit`` audits every rollout's non-SOLVED steps
+    (qp_audit.py)."""
     seeds = [int(s) for s in seeds]
     families, starts = tuple(families), tuple(starts)
     for f in families:
@@ -324,12 +328,29 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
     for s in starts:
         if s not in STARTS:
             raise ValueError(f"starts: {s!r} is not one of {STARTS}")
+    if compare_on not in COMPARE_ON:
+        raise ValueError(f"compare_on: {compare_on!r} is not one of {COMPARE_ON}")
     methods = (method, *[m for m in compare if m != method])
-    tasks = [(s, dict(risk=risk, env=env, latency=latency, spec=spec, method=m, params=params,
-                      xcheck_states=xcheck_states if m == method else None, families=families,
-                      starts=starts, qp_audit=qp_audit))
-             for m in methods for s in seeds]
+
+    def tasks(ms, layout_seeds):
+        return [(s, dict(risk=risk, env=env, latency=latency, spec=spec, method=m,
+                         params=params, xcheck_states=xcheck_states if m == method else None,
+                         families=families, starts=starts, qp_audit=qp_audit))
+                for m in ms for s in layout_seeds]
+    if compare_on == "all":
+        results = _run_tasks(tasks(methods, seeds), risk, jobs, progress)
+    else:
+        results = _run_tasks(tasks(methods[:1], seeds), risk, jobs, progress)
+        collided = sorted(r.seed for r in results if r.outcome == "collision")
+        results += _run_tasks(tasks(methods[1:], collided), risk, jobs, progress)
+    return sorted(results, key=lambda r: (methods.index(r.method), r.seed))
+
+
+def _run_tasks(tasks: list, risk: str, jobs: int,
+               progress: Optional[Callable[[LayoutResult], None]]) -> list[LayoutResult]:
     results = []
+    if not tasks:
+        return results
     if jobs <= 1:
         _worker_init(risk)
         for s, options in tasks:
@@ -345,7 +366,7 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
             results.append(result)
             if progress is not None:
                 progress(results[-1])
-    return sorted(results, key=lambda r: (methods.index(r.method), r.seed))
+    return results
 
 
 # ---- the summary --------------------------------------------------------------------------
@@ -374,9 +395,11 @@ def avoidable_collisions(results: Sequence[LayoutResult],
 
 
 def summarize(results: Sequence[LayoutResult],
-              compare: Optional[Mapping[str, Sequence[LayoutResult]]] = None) -> dict:
+              compare: Optional[Mapping[str, Sequence[LayoutResult]]] = None,
+              compare_on: str = "all") -> dict:
     """The figures of one method's ``results``; ``compare`` maps other methods to their
-    results on the same seeds (see :func:`avoidable_collisions`)."""
+    results on the same seeds, or (``compare_on="collisions"``) on the seeds where
+    ``results`` collide (see :func:`avoidable_collisions`)."""
     ok = [r for r in results if r.outcome != "error"]
     steps = sum(r.steps + 1 for r in ok)   # recorded steps, as in qp_status
     collisions = [r for r in ok if r.outcome == "collision"]
@@ -441,6 +464,7 @@ def summarize(results: Sequence[LayoutResult],
     }
     if compare:
         summary["compare"] = {m: dict(Counter(r.outcome for r in rs)) for m, rs in compare.items()}
+        summary["compare_on"] = compare_on
         summary["collides_where_fixed_reach_goal"] = avoidable_collisions(results, compare)
     return summary
 
@@ -505,7 +529,9 @@ def format_summary(s: dict) -> str:
         lines.append(f"timeouts ({len(s['timeouts'])}), seed: remaining distance to the goal "
                      f"(m): {s['timeouts']}")
     if "compare" in s:
-        lines.append(f"compared on the same layouts: {s['compare']}; collides where "
+        scope = ("the same layouts" if s.get("compare_on", "all") == "all" else
+                 f"the {len(s['collision_seeds'])} layouts where it collides")
+        lines.append(f"compared on {scope}: {s['compare']}; collides where "
                      f"{' and '.join(s['compare'])} {'both' if len(s['compare']) == 2 else 'all'}"
                      " reach the goal: "
                      f"{len(s['collides_where_fixed_reach_goal'])} "
