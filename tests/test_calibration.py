@@ -196,6 +196,28 @@ def test_stage_rows_print_their_counts_time_and_margin_with_a_dash_where_none_fi
     assert row.cells() == "2 | 3 | 0 | 21.46 | 0.123"
     empty = cal.StageRow(cal.Candidate("gamma", (("risk_map.gamma", 2.0),)), errors=4)
     assert empty.cells() == "0 | 0 | 4 | - | -"
+    row.outcomes = {k: "collision" if k < 2 else "goal" for k in range(10)}
+    empty.outcomes = {k: "error" if k < 4 else "goal" for k in range(10)}
     table = cal._table([row, empty], chosen=row)
-    assert table[2] == "| risk_map.gamma 1.5 | 10 | 2 | 3 | 0 | 21.46 | 0.123 | chosen |"
-    assert table[3] == "| risk_map.gamma 2 | 0 | 0 | 0 | 4 | - | - |  |"
+    assert table[2] == "| risk_map.gamma 1.5 | 10 | 2 | 3 | 0 | 21.46 | 0.123 | - | chosen |"
+    # Layouts 2 and 3 are unsafe only with the errors, none only with the chosen: p = 0.5.
+    assert table[3] == "| risk_map.gamma 2 | 0 | 0 | 0 | 4 | - | - | 2 / 0 (p 0.50) |  |"
+
+
+def test_paired_collisions_counts_the_discordant_layouts_and_their_sign_test():
+    def row(outcomes):
+        r = _row(1.0)
+        r.outcomes = dict(enumerate(outcomes))
+        return r
+    a = row(["collision", "collision", "goal", "timeout", "error"] + ["goal"] * 5)
+    b = row(["collision", "goal", "collision", "goal", "goal"] + ["goal"] * 5)
+    pc = cal.paired_collisions(a, b)
+    # Layout 0 is unsafe with both, 1 and 4 only with a, 2 only with b; a timeout is safe.
+    assert (pc.only_this, pc.only_other) == (2, 1)
+    assert pc.p_value == pytest.approx(1.0)
+    assert cal.paired_collisions(b, a).only_this == 1
+    assert cal.paired_collisions(a, a) == cal.PairedCollisions(0, 0, 1.0)
+    six = row(["collision"] * 6 + ["goal"] * 4)
+    assert cal.paired_collisions(six, row(["goal"] * 10)).p_value == pytest.approx(2 / 64)
+    with pytest.raises(ValueError, match="different layouts"):
+        cal.paired_collisions(a, row(["goal"] * 3))

@@ -224,6 +224,38 @@ def run_stage(candidates: Sequence[Candidate], layouts: Sequence[Scenario], *, m
     return rows
 
 
+UNSAFE = ("collision", "error")
+
+
+@dc.dataclass(frozen=True)
+class PairedCollisions:
+    """A candidate against another on the same layouts: where only it is unsafe (collides or
+    errs), where only the other is, and the exact two-sided sign test's p on those
+    discordant layouts (the shared ones say nothing about which is safer)."""
+
+    only_this: int
+    only_other: int
+    p_value: float
+
+    def cell(self) -> str:
+        return f"{self.only_this} / {self.only_other} (p {self.p_value:.2f})"
+
+
+def paired_collisions(row: StageRow, other: StageRow) -> PairedCollisions:
+    """``row`` against ``other`` layout by layout (:class:`PairedCollisions`)."""
+    from scipy.stats import binomtest
+
+    if set(row.outcomes) != set(other.outcomes):
+        raise ValueError("paired_collisions: the rows ran on different layouts")
+    only_this = sum(row.outcomes[k] in UNSAFE and other.outcomes[k] not in UNSAFE
+                    for k in row.outcomes)
+    only_other = sum(other.outcomes[k] in UNSAFE and row.outcomes[k] not in UNSAFE
+                     for k in row.outcomes)
+    n = only_this + only_other
+    p = binomtest(only_this, n, 0.5).pvalue if n else 1.0
+    return PairedCollisions(only_this, only_other, float(p))
+
+
 def pick(rows: Sequence[StageRow], prefer: Callable[[StageRow], object] = lambda r: 0.0
          ) -> StageRow:
     """The row with the least (collisions + errors, timeouts, mean time), ``prefer`` breaking
@@ -307,10 +339,12 @@ def calibrate(*, n_visible: int = 40, n_hidden: int = 60, seed: int = 0, risk: s
 def _table(rows: Sequence[StageRow], chosen: StageRow) -> list[str]:
     common = rows[0].common_layouts if rows else 0
     out = ["| candidate | rollouts | collisions | timeouts | errors | mean time to goal s "
-           f"({common} layouts all finished) | least margin m | |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+           f"({common} layouts all finished) | least margin m | unsafe only here / only with "
+           "the chosen (sign test) | |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        out.append(f"| {r.candidate.label()} | {r.rollouts} | {r.cells()} | "
+        paired = "-" if r is chosen else paired_collisions(r, chosen).cell()
+        out.append(f"| {r.candidate.label()} | {r.rollouts} | {r.cells()} | {paired} | "
                    f"{'chosen' if r is chosen else ''} |")
     return out
 
@@ -330,6 +364,9 @@ def format_report(cal: Calibration) -> str:
               "collisions, timeouts, then the least mean time, then the looser", ""]
     lines += _table(cal.gamma, pick(cal.gamma, prefer=_looser_map))
     lines += ["", "Chosen: " + ", ".join(f"{k} {v:g}" for k, v in cal.chosen.items())]
+    lines += ["", "A stage's pick by fewer collisions is one that chance may give where the "
+              "sign test's p on the layouts where only one of the two is unsafe is large; "
+              "the rules do not weigh it."]
     return "\n".join(lines)
 
 
