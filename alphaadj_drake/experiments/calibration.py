@@ -364,9 +364,9 @@ def format_report(cal: Calibration) -> str:
               "collisions, timeouts, then the least mean time, then the looser", ""]
     lines += _table(cal.gamma, pick(cal.gamma, prefer=_looser_map))
     lines += ["", "Chosen: " + ", ".join(f"{k} {v:g}" for k, v in cal.chosen.items())]
-    lines += ["", "A stage's pick by fewer collisions is one that chance may give where the "
-              "sign test's p on the layouts where only one of the two is unsafe is large; "
-              "the rules do not weigh it."]
+    lines += ["", "Sign test: on the layouts where only one of a row and the chosen is unsafe, "
+              "a small p says their collision counts differ beyond chance, a large p that "
+              "chance may explain the difference. The rules do not weigh it."]
     return "\n".join(lines)
 
 
