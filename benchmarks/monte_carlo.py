@@ -71,9 +71,10 @@ def main(argv=None) -> int:
                         help="'all' or a comma-separated list of plain, away (facing away from "
                              "the goal), close (an obstacle 0.05-0.2 m from the robot)")
     parser.add_argument("--compare-fixed", nargs="?", const="all", default=None,
-                        choices=COMPARE_ON, metavar="{all,collisions}",
-                        help="also run fixed_min and fixed_max on every layout ('all', the "
-                             "default), or only where AlphaAdj collided ('collisions')")
+                        choices=COMPARE_ON,
+                        help="also run fixed_min and fixed_max on every layout ('all', what "
+                             "the flag alone means), or only where AlphaAdj collided "
+                             "('collisions')")
     parser.add_argument("--no-qp-audit", action="store_true",
                         help="skip the feasibility audit of the non-SOLVED QP steps "
                              "(experiments/qp_audit.py; a few ms per audited step)")
@@ -121,12 +122,12 @@ def main(argv=None) -> int:
 
     def progress(_):
         done[0] += 1
-        if done[0] % 50 == 0 or done[0] == total or (done[0] > total and done[0] % 10 == 0):
+        extra = done[0] - total   # 'collisions': the compared rollouts, after the first pass
+        if (extra <= 0 and (done[0] % 50 == 0 or done[0] == total)) or (extra > 0
+                                                                          and extra % 10 == 0):
             rate = done[0] / (time.perf_counter() - started)
-            count = (f"{done[0]}/{total}" if done[0] <= total
-                     else f"{total}/{total} + {done[0] - total} compared")
-            print(f"  {count} rollouts, {rate:.2f}/s", file=sys.stderr,
-                  flush=True)
+            count = f"{done[0]}/{total}" if extra <= 0 else f"{total}/{total} + {extra} compared"
+            print(f"  {count} rollouts, {rate:.2f}/s", file=sys.stderr, flush=True)
 
     results = run_monte_carlo(seeds, risk=risk,
                               env=args.env, jobs=args.jobs, method=args.method,
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
                               params=params, qp_audit=not args.no_qp_audit,
                               compare_on=compare_on)
     by_method = {m: [r for r in results if r.method == m] for m in (args.method, *compare)}
-    summary = summarize(by_method.pop(args.method), by_method or None, compare_on)
+    summary = summarize(by_method.pop(args.method), by_method or None, compare_on=compare_on)
     print(format_summary(summary))
     print(f"total wall time: {time.perf_counter() - started:.0f} s")
     for r in results:

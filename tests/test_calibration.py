@@ -201,7 +201,7 @@ def test_stage_rows_print_their_counts_time_and_margin_with_a_dash_where_none_fi
     table = cal._table([row, empty], chosen=row)
     assert table[2] == "| risk_map.gamma 1.5 | 10 | 2 | 3 | 0 | 21.46 | 0.123 | - | chosen |"
     # Layouts 2 and 3 are unsafe only with the errors, none only with the chosen: p = 0.5.
-    assert table[3] == "| risk_map.gamma 2 | 0 | 0 | 0 | 4 | - | - | 2 / 0 (p 0.50) |  |"
+    assert table[3] == "| risk_map.gamma 2 | 0 | 0 | 0 | 4 | - | - | 2 / 0 (p 0.5) |  |"
 
 
 def test_paired_collisions_counts_the_discordant_layouts_and_their_sign_test():

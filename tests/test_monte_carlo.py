@@ -131,7 +131,7 @@ def test_peak_speed_of_each_motion():
 def test_no_layout_collides(batch):
     """The 50 scatter layouts, oracle risk, default (executable) controller: 0 collisions. (The
     paper's heading conversion collided here; on the 1000 layouts of every family the default
-    still collides on 70, 59 of them with a mover faster than v_max: README.)"""
+    still collides on 49, 48 of them with a mover faster than v_max: README.)"""
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}
 
@@ -318,37 +318,67 @@ def test_summary_splits_families_labels_statuses_and_the_fixed_comparison():
     assert "dense" in text and "2: 2.5" in text and "start away" in text
 
 
-def test_compare_on_collisions_runs_the_fixed_alphas_only_where_alphaadj_collided(monkeypatch):
-    """The compared methods run on the main method's collision seeds only, and the summary
-    says so; the count of collisions where both fixed alphas reach the goal is the one the
-    full comparison gives."""
+def _fake_rollouts(monkeypatch, outcomes):
+    """run_monte_carlo's rollouts replaced: ``outcomes[method][seed]``; returns the calls."""
     import alphaadj_drake.experiments.monte_carlo as mc
-    alphaadj_outcomes = {0: "goal", 1: "collision", 2: "timeout", 3: "collision", 4: "goal"}
-    fixed_outcomes = {"fixed_min": {1: "goal", 3: "timeout"}, "fixed_max": {1: "goal", 3: "goal"}}
     ran = []
 
     def fake_run_one(seed, options):
         ran.append((options["method"], seed))
-        outcome = (alphaadj_outcomes[seed] if options["method"] == "alphaadj"
-                   else fixed_outcomes[options["method"]][seed])
-        return _result(seed, outcome, method=options["method"])
+        return _result(seed, outcomes[options["method"]][seed], method=options["method"])
     monkeypatch.setattr(mc, "_run_one", fake_run_one)
     monkeypatch.setattr(mc, "_worker_init", lambda risk: None)
-    results = run_monte_carlo(range(5), risk="oracle", jobs=1, compare=("fixed_min", "fixed_max"),
+    return ran
+
+
+def _compared(results):
+    return {m: [r for r in results if r.method == m] for m in ("fixed_min", "fixed_max")}
+
+
+def test_compare_on_collisions_runs_the_fixed_alphas_only_where_alphaadj_collided(monkeypatch):
+    """The compared methods run on the main method's collision seeds only, the results come
+    back sorted, the summary says how many layouts were compared, and the count of collisions
+    where both fixed alphas reach the goal is the full comparison's."""
+    outcomes = {"alphaadj": {0: "goal", 1: "collision", 2: "timeout", 3: "collision", 4: "goal"},
+                "fixed_min": {0: "goal", 1: "goal", 2: "goal", 3: "timeout", 4: "collision"},
+                "fixed_max": {0: "goal", 1: "goal", 2: "collision", 3: "goal", 4: "goal"}}
+    ran = _fake_rollouts(monkeypatch, outcomes)
+    seeds = [4, 3, 1, 0, 2]
+    both = ("fixed_min", "fixed_max")
+    results = run_monte_carlo(seeds, risk="oracle", jobs=1, compare=both,
                               compare_on="collisions")
-    assert ran == [("alphaadj", s) for s in range(5)] + [("fixed_min", 1), ("fixed_min", 3),
-                                                           ("fixed_max", 1), ("fixed_max", 3)]
-    assert [(r.method, r.seed) for r in results] == ran
-    compare = {m: [r for r in results if r.method == m] for m in ("fixed_min", "fixed_max")}
-    s = summarize([r for r in results if r.method == "alphaadj"], compare, "collisions")
+    assert ran == [("alphaadj", s) for s in seeds] + [("fixed_min", 1), ("fixed_min", 3),
+                                                       ("fixed_max", 1), ("fixed_max", 3)]
+    assert [(r.method, r.seed) for r in results] == sorted(
+        ran, key=lambda x: (("alphaadj", *both).index(x[0]), x[1]))
+    s = summarize([r for r in results if r.method == "alphaadj"], _compared(results),
+                  compare_on="collisions")
     assert s["collides_where_fixed_reach_goal"] == [1]
-    assert s["compare_on"] == "collisions"
+    assert (s["compare_on"], s["compare_layouts"]) == ("collisions", 2)
     text = format_summary(s)
     assert "compared on the 2 layouts where it collides" in text
     assert "both reach the goal: 1 [1]" in text
-    with pytest.raises(ValueError, match="compare_on"):
-        run_monte_carlo(range(2), risk="oracle", jobs=1, compare=("fixed_min",),
-                        compare_on="timeouts")
+    ran.clear()
+    full = run_monte_carlo(seeds, risk="oracle", jobs=1, compare=both)
+    assert len(ran) == 15
+    s_full = summarize([r for r in full if r.method == "alphaadj"], _compared(full))
+    assert s_full["collides_where_fixed_reach_goal"] == s["collides_where_fixed_reach_goal"]
+    assert "compared on the same 5 layouts" in format_summary(s_full)
+
+
+def test_compare_on_collisions_without_a_collision_compares_nothing(monkeypatch):
+    ran = _fake_rollouts(monkeypatch, {"alphaadj": {0: "goal", 1: "timeout"}})
+    results = run_monte_carlo(range(2), risk="oracle", jobs=1, compare=("fixed_min",),
+                              compare_on="collisions")
+    assert ran == [("alphaadj", 0), ("alphaadj", 1)]
+    s = summarize(results, {"fixed_min": []}, compare_on="collisions")
+    assert s["collides_where_fixed_reach_goal"] == [] and s["compare_layouts"] == 0
+    assert "compared on the 0 layouts where it collides" in format_summary(s)
+    for bad in (lambda: run_monte_carlo(range(2), risk="oracle", jobs=1, compare=("fixed_min",),
+                                        compare_on="timeouts"),
+                lambda: summarize(results, {"fixed_min": []}, compare_on="timeouts")):
+        with pytest.raises(ValueError, match="compare_on"):
+            bad()
 
 
 @pytest.fixture(scope="module")

@@ -53,6 +53,7 @@ GAMMAS = (1.0, 1.5, 2.0, 3.0, 4.0)
 # cap_only ignores r; the estimator only keeps it fresh (valid answers at the modeled latency),
 # which the cheap geometric oracle does as well as any model.
 KEEP_FRESH = "oracle_geometric"
+UNSAFE_OUTCOMES = ("collision", "error")   # what the rules count against a candidate
 
 
 def is_hidden(scenario: Scenario) -> bool:
@@ -224,9 +225,6 @@ def run_stage(candidates: Sequence[Candidate], layouts: Sequence[Scenario], *, m
     return rows
 
 
-UNSAFE = ("collision", "error")
-
-
 @dc.dataclass(frozen=True)
 class PairedCollisions:
     """A candidate against another on the same layouts: where only it is unsafe (collides or
@@ -238,7 +236,7 @@ class PairedCollisions:
     p_value: float
 
     def cell(self) -> str:
-        return f"{self.only_this} / {self.only_other} (p {self.p_value:.2f})"
+        return f"{self.only_this} / {self.only_other} (p {self.p_value:.2g})"
 
 
 def paired_collisions(row: StageRow, other: StageRow) -> PairedCollisions:
@@ -247,10 +245,9 @@ def paired_collisions(row: StageRow, other: StageRow) -> PairedCollisions:
 
     if set(row.outcomes) != set(other.outcomes):
         raise ValueError("paired_collisions: the rows ran on different layouts")
-    only_this = sum(row.outcomes[k] in UNSAFE and other.outcomes[k] not in UNSAFE
-                    for k in row.outcomes)
-    only_other = sum(other.outcomes[k] in UNSAFE and row.outcomes[k] not in UNSAFE
-                     for k in row.outcomes)
+    unsafe, unsafe_other = ({k for k, o in r.outcomes.items() if o in UNSAFE_OUTCOMES}
+                            for r in (row, other))
+    only_this, only_other = len(unsafe - unsafe_other), len(unsafe_other - unsafe)
     n = only_this + only_other
     p = binomtest(only_this, n, 0.5).pvalue if n else 1.0
     return PairedCollisions(only_this, only_other, float(p))
@@ -364,9 +361,10 @@ def format_report(cal: Calibration) -> str:
               "collisions, timeouts, then the least mean time, then the looser", ""]
     lines += _table(cal.gamma, pick(cal.gamma, prefer=_looser_map))
     lines += ["", "Chosen: " + ", ".join(f"{k} {v:g}" for k, v in cal.chosen.items())]
-    lines += ["", "Sign test: on the layouts where only one of a row and the chosen is unsafe, "
-              "a small p says their collision counts differ beyond chance, a large p that "
-              "chance may explain the difference. The rules do not weigh it."]
+    lines += ["", "Sign test: on the layouts where only one of a row and the chosen is unsafe "
+              "(a collision or an error), a small p says their unsafe counts differ beyond "
+              "chance, a large p that chance may explain the difference. The rules do not "
+              "weigh it."]
     return "\n".join(lines)
 
 

@@ -332,22 +332,23 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
         raise ValueError(f"compare_on: {compare_on!r} is not one of {COMPARE_ON}")
     methods = (method, *[m for m in compare if m != method])
 
-    def tasks(ms, layout_seeds):
+    def tasks_for(run_methods, run_seeds):
         return [(s, dict(risk=risk, env=env, latency=latency, spec=spec, method=m,
                          params=params, xcheck_states=xcheck_states if m == method else None,
                          families=families, starts=starts, qp_audit=qp_audit))
-                for m in ms for s in layout_seeds]
+                for m in run_methods for s in run_seeds]
     if compare_on == "all":
-        results = _run_tasks(tasks(methods, seeds), risk, jobs, progress)
+        results = _run_tasks(tasks_for(methods, seeds), risk, jobs, progress)
     else:
-        results = _run_tasks(tasks(methods[:1], seeds), risk, jobs, progress)
+        results = _run_tasks(tasks_for(methods[:1], seeds), risk, jobs, progress)
         collided = sorted(r.seed for r in results if r.outcome == "collision")
-        results += _run_tasks(tasks(methods[1:], collided), risk, jobs, progress)
+        results += _run_tasks(tasks_for(methods[1:], collided), risk, jobs, progress)
     return sorted(results, key=lambda r: (methods.index(r.method), r.seed))
 
 
 def _run_tasks(tasks: list, risk: str, jobs: int,
                progress: Optional[Callable[[LayoutResult], None]]) -> list[LayoutResult]:
+    """``_run_one`` over ``tasks``, in-process or on a pool; in the order they finish."""
     results = []
     if not tasks:
         return results
@@ -400,6 +401,8 @@ def summarize(results: Sequence[LayoutResult],
     """The figures of one method's ``results``; ``compare`` maps other methods to their
     results on the same seeds, or (``compare_on="collisions"``) on the seeds where
     ``results`` collide (see :func:`avoidable_collisions`)."""
+    if compare_on not in COMPARE_ON:
+        raise ValueError(f"compare_on: {compare_on!r} is not one of {COMPARE_ON}")
     ok = [r for r in results if r.outcome != "error"]
     steps = sum(r.steps + 1 for r in ok)   # recorded steps, as in qp_status
     collisions = [r for r in ok if r.outcome == "collision"]
@@ -465,6 +468,7 @@ def summarize(results: Sequence[LayoutResult],
     if compare:
         summary["compare"] = {m: dict(Counter(r.outcome for r in rs)) for m, rs in compare.items()}
         summary["compare_on"] = compare_on
+        summary["compare_layouts"] = len({r.seed for rs in compare.values() for r in rs})
         summary["collides_where_fixed_reach_goal"] = avoidable_collisions(results, compare)
     return summary
 
@@ -529,8 +533,9 @@ def format_summary(s: dict) -> str:
         lines.append(f"timeouts ({len(s['timeouts'])}), seed: remaining distance to the goal "
                      f"(m): {s['timeouts']}")
     if "compare" in s:
-        scope = ("the same layouts" if s.get("compare_on", "all") == "all" else
-                 f"the {len(s['collision_seeds'])} layouts where it collides")
+        n = s.get("compare_layouts", s["layouts"])
+        scope = (f"the same {n} layouts" if s.get("compare_on", "all") == "all" else
+                 f"the {n} layout{'s' if n != 1 else ''} where it collides")
         lines.append(f"compared on {scope}: {s['compare']}; collides where "
                      f"{' and '.join(s['compare'])} {'both' if len(s['compare']) == 2 else 'all'}"
                      " reach the goal: "
