@@ -132,8 +132,9 @@ class RiskMapParams:
 
     # `alphaadj calibrate` on training layouts, then bounded (docs/CALIBRATION.md): alpha_min =
     # the hard floor, alpha_max = alpha_far. gamma 4: stage 3 prefers 6 by one hidden layout
-    # (0 vs 1 of 60, 2 vs 3 of 240: chance), but 6 collides on the test suite's 50 scatter
-    # layouts (seed 17) and on 4 of 645 Monte-Carlo layouts without a faster mover (4: 1).
+    # (collisions 6 vs 4: 0 vs 1 of 60, 2 vs 3 of 240; chance), but 6 collides on the test
+    # suite's 50 scatter layouts (seed 17) and on 4 of 645 Monte-Carlo layouts without a faster
+    # mover (gamma 4: 1).
     alpha_min: float = 0.45
     alpha_max: float = 10.0
     gamma: float = 4.0
@@ -157,9 +158,10 @@ class CapParams:
 
     # `alphaadj calibrate` on training layouts chose soft 1.0, hard 0.3, M_safe 1.5; the paper's
     # `dynamic` (a sweeper 2.5x faster than the robot; calibration layouts have none) collides
-    # with those, so hard 0.45 and M_safe 3.0 bound them. At those, stage 3 on the session-13
-    # controller picks soft 1.0 with gamma 6, which collides in `dynamic` too (2 of 25 warehouse
-    # seeds), so soft 0.6 (docs/CALIBRATION.md).
+    # with those, so hard 0.45 and M_safe 3.0 bound them. Soft 0.6 is session 8's pick at those
+    # bounds. On the session-13 controller stage 3 ties 0.6 and 1.0 at gamma 4 (both graze one
+    # hidden layout; 1.0 is faster), and 1.0 with gamma 6 collides in `dynamic` (2 of 25
+    # warehouse seeds); 1.0 with gamma 4 is untested there, so 0.6 stays (docs/CALIBRATION.md).
     alpha_near_soft: float = 0.6
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
