@@ -158,10 +158,10 @@ class CapParams:
 
     # `alphaadj calibrate` on training layouts chose soft 1.0, hard 0.3, M_safe 1.5; the paper's
     # `dynamic` (a sweeper 2.5x faster than the robot; calibration layouts have none) collides
-    # with those, so hard 0.45 and M_safe 3.0 bound them. Soft 0.6 is session 8's pick at those
-    # bounds. On the session-13 controller stage 3 ties 0.6 and 1.0 at gamma 4 (both graze one
-    # hidden layout; 1.0 is faster), and 1.0 with gamma 6 collides in `dynamic` (2 of 25
-    # warehouse seeds); 1.0 with gamma 4 is untested there, so 0.6 stays (docs/CALIBRATION.md).
+    # with those, so hard 0.45 and M_safe 3.0 bound them; at those the rules picked soft 0.6.
+    # On the session-13 controller stage 3 ties 0.6 and 1.0 at gamma 4 (both graze one hidden
+    # layout; 1.0 is faster), but 1.0 collided in `dynamic` with gamma 4 on the first
+    # controller and with gamma 6 on this one (docs/CALIBRATION.md), so 0.6 stays.
     alpha_near_soft: float = 0.6
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
