@@ -160,8 +160,8 @@ class CapParams:
     # `dynamic` (a sweeper 2.5x faster than the robot; calibration layouts have none) collides
     # with those, so hard 0.45 and M_safe 3.0 bound them; at those the rules picked soft 0.6.
     # On the session-13 controller stage 3 ties 0.6 and 1.0 at gamma 4 (both graze one hidden
-    # layout; 1.0 is faster), but 1.0 collided in `dynamic` with gamma 4 on the first
-    # controller and with gamma 6 on this one (docs/CALIBRATION.md), so 0.6 stays.
+    # layout; 1.0 is faster), but 1.0 collides in `dynamic` (gamma 4: 14 of 50 runs; gamma 6:
+    # 2 of 50; docs/CALIBRATION.md), so 0.6 stays.
     alpha_near_soft: float = 0.6
     alpha_near_hard: float = 0.45
     alpha_far: float = 10.0
