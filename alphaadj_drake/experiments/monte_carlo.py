@@ -55,6 +55,7 @@ from alphaadj_drake.experiments.pool import map_unordered
 from alphaadj_drake.experiments.qp_audit import FEASIBLE_MARGIN_MPS, QpAudit, audit_rollout
 from alphaadj_drake.params import CONTROL_DT, AlphaAdjParams
 from alphaadj_drake.scenarios.schema import Scenario
+from alphaadj_drake.systems.navigation_monitor import obstacle_states_at
 
 COMPARE_FIXED = ("fixed_min", "fixed_max")
 # Where the compared methods run: every layout, or only those where the main method collides
@@ -138,9 +139,7 @@ def cross_check(traj: dict, scenario: Scenario, env: str, robot_radius: float, s
     n = len(radii)
     for step in sample_steps(traj, seed, extra_states):
         pose = [traj["x"][step], traj["y"][step], traj["psi"][step]]
-        states = np.hstack([[traj[f"ob{j}_{k}"][step] for k in ("x", "y", "vx", "vy")]
-                            for j in range(n)])
-        d_sg = sg.distances(pose, states)
+        d_sg = sg.distances(pose, obstacle_states_at(traj, step, n))
         d_an = analytic_clearances(traj, step, radii, robot_radius)
         check.pairs += n
         check.sign_disagreements += int(np.sum((d_sg < 0.0) != (d_an < 0.0)))

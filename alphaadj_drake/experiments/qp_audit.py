@@ -32,6 +32,7 @@ from alphaadj_drake.systems.cbf_qp_controller import (
     QpStatus,
     barrier_rows,
 )
+from alphaadj_drake.systems.navigation_monitor import obstacle_states_at
 
 FEASIBLE_MARGIN_MPS = VERIFY_TOL_MPS
 CONE_SIDES = 720   # the speed disc as a circumscribed polygon: at most 5e-6 m/s wider at 0.5 m/s
@@ -152,8 +153,7 @@ def audit_rollout(traj: dict, radii, params, last_step: int | None = None,
     u_safe, qp_status = cbf.GetOutputPort("u_safe"), cbf.GetOutputPort("qp_status")
     for k in steps.tolist():
         ports["robot_state"].FixValue(context, [traj[c][k] for c in ("x", "y", "psi")])
-        ports["obstacle_states"].FixValue(context, [traj[f"ob{j}_{c}"][k] for j in range(n)
-                                                    for c in ("x", "y", "vx", "vy")])
+        ports["obstacle_states"].FixValue(context, obstacle_states_at(traj, k, n))
         ports["u_nom"].FixValue(context, [traj["u_nom_x"][k], traj["u_nom_y"][k]])
         ports["alpha_final"].FixValue(context, [traj["alpha_final"][k]])
         if velocity is not None:

@@ -57,13 +57,22 @@ def classify_step(x: float, y: float, clearance_m: float, step: int, goal, goal_
     return Outcome.RUNNING
 
 
+OBSTACLE_COLUMNS = ("x", "y", "vx", "vy")   # obstacle j's columns ob{j}_x, ..., in state order
+
+
 def signal_columns(num_obstacles: int) -> list:
     """The trajectory's columns: t, then SIGNALS' columns, then each obstacle's state."""
     columns = ["t"]
     for _, _, cols in SIGNALS:
         columns.extend(cols)
-    columns.extend(f"ob{j}_{k}" for j in range(num_obstacles) for k in ("x", "y", "vx", "vy"))
+    columns.extend(f"ob{j}_{k}" for j in range(num_obstacles) for k in OBSTACLE_COLUMNS)
     return columns
+
+
+def obstacle_states_at(trajectory: dict, step: int, num_obstacles: int) -> np.ndarray:
+    """The ``obstacle_states`` vector a trajectory recorded at ``step``."""
+    return np.array([trajectory[f"ob{j}_{k}"][step] for j in range(num_obstacles)
+                     for k in OBSTACLE_COLUMNS], float)
 
 
 class NavigationMonitor(LeafSystem):
