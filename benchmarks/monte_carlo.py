@@ -123,8 +123,8 @@ def main(argv=None) -> int:
     def progress(_):
         done[0] += 1
         extra = done[0] - total   # 'collisions': the compared rollouts, after the first pass
-        if (extra <= 0 and (done[0] % 50 == 0 or done[0] == total)) or (extra > 0
-                                                                          and extra % 10 == 0):
+        due = extra % 10 == 0 if extra > 0 else done[0] % 50 == 0 or done[0] == total
+        if due:
             rate = done[0] / (time.perf_counter() - started)
             count = f"{done[0]}/{total}" if extra <= 0 else f"{total}/{total} + {extra} compared"
             print(f"  {count} rollouts, {rate:.2f}/s", file=sys.stderr, flush=True)

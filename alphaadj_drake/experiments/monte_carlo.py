@@ -63,6 +63,11 @@ COMPARE_FIXED = ("fixed_min", "fixed_max")
 COMPARE_ON = ("all", "collisions")
 
 
+def _require_compare_on(compare_on: str) -> None:
+    if compare_on not in COMPARE_ON:
+        raise ValueError(f"compare_on: {compare_on!r} is not one of {COMPARE_ON}")
+
+
 # ---- SceneGraph cross-check ---------------------------------------------------------------
 class SceneGraphDistances:
     """Signed robot-obstacle distances from SceneGraph for given (pose, obstacle states)."""
@@ -327,8 +332,7 @@ def run_monte_carlo(seeds: Iterable[int], *, risk: str = "embedded", env: str = 
     for s in starts:
         if s not in STARTS:
             raise ValueError(f"starts: {s!r} is not one of {STARTS}")
-    if compare_on not in COMPARE_ON:
-        raise ValueError(f"compare_on: {compare_on!r} is not one of {COMPARE_ON}")
+    _require_compare_on(compare_on)
     methods = (method, *[m for m in compare if m != method])
 
     def tasks_for(run_methods, run_seeds):
@@ -400,8 +404,7 @@ def summarize(results: Sequence[LayoutResult],
     """The figures of one method's ``results``; ``compare`` maps other methods to their
     results on the same seeds, or (``compare_on="collisions"``) on the seeds where
     ``results`` collide (see :func:`avoidable_collisions`)."""
-    if compare_on not in COMPARE_ON:
-        raise ValueError(f"compare_on: {compare_on!r} is not one of {COMPARE_ON}")
+    _require_compare_on(compare_on)
     ok = [r for r in results if r.outcome != "error"]
     steps = sum(r.steps + 1 for r in ok)   # recorded steps, as in qp_status
     collisions = [r for r in ok if r.outcome == "collision"]

@@ -30,7 +30,7 @@ from alphaadj_drake.systems.cbf_qp_controller import (
     CbfProgram,
     CbfQpController,
     QpStatus,
-    barrier_rows,
+    _finite_rows,
 )
 from alphaadj_drake.systems.navigation_monitor import obstacle_states_at
 
@@ -103,10 +103,13 @@ def feasibility_margin(A, b, v_max: float, box=None, sides: int = CONE_SIDES) ->
 
 
 def program_margin(program: CbfProgram) -> Margin:
-    """feasibility_margin of the program a CbfQpController solves at one step."""
-    alpha = program.alpha if not program.alpha < 0.0 else 0.0   # as _finite_rows reads it
-    rows = np.array(barrier_rows(program.p, program.centers, program.velocities,
-                                 program.radii_sum, alpha)).reshape(-1, 3)
+    """feasibility_margin of the program a CbfQpController solves at one step (its rows as
+    the controller reads them); ValueError where they are not finite."""
+    rows = _finite_rows(program.p, program.centers, program.velocities, program.radii_sum,
+                        program.alpha, 0.0)
+    if rows is None:
+        raise ValueError("program_margin: a barrier row is not finite")
+    rows = np.array(rows).reshape(-1, 3)
     return feasibility_margin(rows[:, :2], rows[:, 2], program.v_max, program.box)
 
 
