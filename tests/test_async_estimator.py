@@ -190,14 +190,19 @@ class _Clock:
         return self.t
 
 
-def test_wall_lag_monitor_measures_lateness_against_real_time():
+def test_wall_lag_monitor_measures_lateness_against_real_time(monkeypatch):
+    import alphaadj_drake.diagrams.rollout as rollout
+    # perf_counter scripted (1 ms a step, an 80 ms stall in step 2): a loaded machine's
+    # scheduler cannot make step 1 late.
+    wall = [100.0]
+    monkeypatch.setattr(rollout.time, "perf_counter", lambda: wall[0])
     calls = []
     monitor, lags_s = wall_lag_monitor(lambda ctx: calls.append(ctx.get_time()) or "status")
     clock = _Clock()
     assert monitor(clock) == "status"  # the first call starts the clock
     for step in range(1, 4):
         clock.t = step * 0.02
-        time.sleep(0.08 if step == 2 else 0.0)
+        wall[0] += 0.001 + (0.08 if step == 2 else 0.0)
         assert monitor(clock) == "status"
     assert calls == [0.0, 0.02, 0.04, 0.06]
     assert len(lags_s) == 3
