@@ -126,6 +126,85 @@ class UnicycleParams:
                              f"{self.yield_straight!r}")
 
 
+SHIELD_MODES = ("off", "sampling")
+SHIELD_TRIGGERS = ("fallback", "forecast", "both")
+SHIELD_PREDICTIONS = ("constant_velocity", "acceleration")
+
+
+@dc.dataclass
+class PlannerParams:
+    """A sampled plan (systems/planning_shield.py best_plan): cross-entropy over piecewise-
+    constant (v, omega) commands, the plant's own model, least clearance first."""
+
+    window_s: float = 6.0           # s, the plan's horizon (braking from v_max takes 0.83 s)
+    knot_s: float = 0.25            # s, one (v, omega) per knot
+    replan_s: float = 0.5           # s, between plans
+    samples: int = 128              # per cross-entropy iteration
+    iterations: int = 4
+    elites: int = 16
+    # m, clearance above which only progress counts: the CBF padding, so the plan keeps the
+    # margin the filter would.
+    clearance_m: float = 0.15
+
+    def validate(self, owner: str = "planner") -> None:
+        for name in ("window_s", "knot_s", "replan_s", "clearance_m"):
+            require_finite(owner, name, getattr(self, name), low=0.0, low_open=True)
+        for name in ("samples", "iterations", "elites"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
+        if self.elites > self.samples:
+            raise ValueError(f"{owner}.elites ({self.elites}) must be <= {owner}.samples "
+                             f"({self.samples})")
+        if abs(self.knot_s - self.knot_steps() * CONTROL_DT) > 1e-9:
+            raise ValueError(f"{owner}.knot_s must be a whole number of 60 Hz steps (e.g. "
+                             f"0.25), got {self.knot_s!r}")
+        if abs(self.replan_s - self.replan_knots() * self.knot_s) > 1e-9 \
+                or self.replan_knots() > self.window_knots():
+            raise ValueError(f"{owner}.replan_s must be a whole number of knots (knot_s "
+                             f"{self.knot_s}) within window_s, got {self.replan_s!r}")
+
+    def knot_steps(self) -> int:
+        return max(1, round(self.knot_s / CONTROL_DT))
+
+    def window_knots(self) -> int:
+        return max(1, round(self.window_s / self.knot_s))
+
+    def replan_knots(self) -> int:
+        return max(1, round(self.replan_s / self.knot_s))
+
+
+@dc.dataclass
+class ShieldParams(PlannerParams):
+    """The planning shield (systems/planning_shield.py): while the CBF-QP reports a fallback,
+    a sampled plan drives the wheels. Off by default (README, Results)."""
+
+    mode: str = "off"               # 'off' or 'sampling'
+    # When a plan drives: 'fallback', while the QP reports a fallback; 'forecast', also while
+    # braking to a stop would be hit within forecast_s (obstacles at their present velocity);
+    # 'both', only while both hold (the fewest collisions on 200 Monte-Carlo layouts: README).
+    trigger: str = "both"
+    forecast_s: float = 1.5
+    # How the plan sees each obstacle move: at its present velocity, or also at the
+    # acceleration measured over the last step, held for accel_s and then constant velocity.
+    prediction: str = "constant_velocity"
+    accel_s: float = 1.0
+
+    def validate(self, owner: str = "shield") -> None:
+        if self.mode not in SHIELD_MODES:
+            raise ValueError(f"{owner}.mode must be one of {', '.join(SHIELD_MODES)}, "
+                             f"got {self.mode!r}")
+        if self.trigger not in SHIELD_TRIGGERS:
+            raise ValueError(f"{owner}.trigger must be one of {', '.join(SHIELD_TRIGGERS)}, "
+                             f"got {self.trigger!r}")
+        require_finite(owner, "forecast_s", self.forecast_s, low=0.0, low_open=True)
+        if self.prediction not in SHIELD_PREDICTIONS:
+            raise ValueError(f"{owner}.prediction must be one of "
+                             f"{', '.join(SHIELD_PREDICTIONS)}, got {self.prediction!r}")
+        require_finite(owner, "accel_s", self.accel_s, low=0.0)
+        super().validate(owner)
+
+
 @dc.dataclass
 class RiskMapParams:
     """Eq. (risk_to_alpha): alpha_vlm = a_min + (a_max - a_min) (1 - r)^gamma."""
@@ -293,10 +372,16 @@ class AlphaAdjParams:
     latency: LatencyParams = dc.field(default_factory=LatencyParams)
     query: QueryParams = dc.field(default_factory=QueryParams)
     camera: CameraParams = dc.field(default_factory=CameraParams)
+    shield: ShieldParams = dc.field(default_factory=ShieldParams)
 
     def validate(self) -> "AlphaAdjParams":
         for f in dc.fields(self):
             getattr(self, f.name).validate()
+        if self.shield.mode != "off" and self.latency.mode == "wall":
+            raise ValueError("shield.mode 'sampling' cannot run with latency.mode 'wall': a "
+                             "plan takes about 0.1 s of numpy, several 16.7 ms control steps, "
+                             "so a real-time loop would miss its deadlines; use "
+                             "shield.mode 'off' there")
         if self.unicycle.mode == "heading_safe" and self.unicycle.safe_margin > self.cbf.padding:
             raise ValueError(f"unicycle.safe_margin ({self.unicycle.safe_margin}) must be <= "
                              f"cbf.padding ({self.cbf.padding}): the speed filter keeps less "

@@ -25,6 +25,7 @@ from alphaadj_drake.systems.differential_drive_robot import DifferentialDriveRob
 from alphaadj_drake.systems.navigation_monitor import SIGNALS, NavigationMonitor
 from alphaadj_drake.systems.nominal_controller import NominalController
 from alphaadj_drake.systems.obstacle_source import ObstacleSource
+from alphaadj_drake.systems.planning_shield import PlanningShield
 from alphaadj_drake.systems.risk_to_alpha import RiskToAlpha
 from alphaadj_drake.systems.safety_geometry import SafetyGeometry
 from alphaadj_drake.systems.unicycle_command import UnicycleCommand
@@ -175,13 +176,24 @@ def build_navigation_diagram(scenario: Scenario, method: str, risk_model: RiskMo
     for name, station_port in plant_ports.items():
         if controller.HasInputPort(name):
             b.Connect(station.GetOutputPort(station_port), controller.GetInputPort(name))
-    b.Connect(controller.GetOutputPort("command"), station.GetInputPort("command"))
+    command = controller.GetOutputPort("command")
+    if params.shield.mode == "sampling":
+        shield = b.AddNamedSystem("shield", PlanningShield(
+            scenario.goal, radii, params.robot, params.shield, seed=seed))
+        b.Connect(command, shield.GetInputPort("command"))
+        b.Connect(controller.GetOutputPort("qp_status"), shield.GetInputPort("qp_status"))
+        for name, station_port in (("robot_state", "state"), ("velocity", "velocity"),
+                                   ("obstacle_states", "obstacle_states")):
+            b.Connect(station.GetOutputPort(station_port), shield.GetInputPort(name))
+        command = shield.GetOutputPort("command")
+        b.ExportOutput(shield.GetOutputPort("shield_active"), "shield_active")
+    b.Connect(command, station.GetInputPort("command"))
 
     sources = {name: controller.GetOutputPort(name) for name, _, _ in SIGNALS
                if controller.HasOutputPort(name)}
     sources.update({"robot_state": station.GetOutputPort("state"),
                     "velocity": station.GetOutputPort("velocity"),
-                    "command": controller.GetOutputPort("command"),
+                    "command": command,
                     "obstacle_states": station.GetOutputPort("obstacle_states")})
     mux = b.AddNamedSystem("monitor_signals", Multiplexer(NavigationMonitor.signal_sizes(n)))
     names = [name for name, _, _ in SIGNALS] + ["obstacle_states"]

@@ -1,0 +1,248 @@
+"""The planning shield: it passes the filter's command through while the QP solves, plans
+when it falls back, replans on time, hands back, and replays from any fresh context."""
+
+import dataclasses as dc
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from system_ports import context_with, out
+
+from alphaadj_drake.diagrams.navigation import build_navigation_diagram
+from alphaadj_drake.models.oracle import OracleRiskModel
+from alphaadj_drake.params import CONTROL_DT, AlphaAdjParams, RobotParams, ShieldParams
+from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario
+from alphaadj_drake.systems.cbf_qp_controller import QpStatus
+from alphaadj_drake.systems.planning_shield import (
+    PlanningShield,
+    best_plan,
+    clearances,
+    drive,
+    extrapolated_centers,
+)
+
+ROBOT = RobotParams()
+QUICK = ShieldParams(mode="sampling", trigger="fallback", window_s=3.0, samples=32,
+                     iterations=2, elites=4)
+# A mover 1.3 m ahead coming straight at the robot at 0.3 m/s.
+MOVER = np.array([1.3, 0.0, -0.3, 0.0])
+
+
+def _shield(**fixed):
+    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, QUICK, seed=0)
+    inputs = dict(command=[0.4, 0.1], qp_status=[QpStatus.SOLVED], robot_state=[0, 0, 0],
+                  velocity=[0, 0], obstacle_states=MOVER)
+    inputs.update(fixed)
+    return shield, context_with(shield, **inputs)
+
+
+def _update(shield, ctx, t):
+    ctx.SetTime(t)
+    updated = shield.EvalUniquePeriodicDiscreteUpdate(ctx)
+    ctx.SetDiscreteState(updated.get_vector(0).get_value().copy())
+
+
+def test_while_the_qp_solves_the_command_passes_through():
+    shield, ctx = _shield()
+    _update(shield, ctx, 0.0)
+    np.testing.assert_array_equal(out(shield, ctx, "command"), [0.4, 0.1])
+    assert out(shield, ctx, "shield_active")[0] == 0.0
+
+
+def test_a_fallback_starts_a_plan_that_drives_from_the_next_step():
+    shield, ctx = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0)
+    s = ctx.get_discrete_state_vector().get_value()
+    assert s[0] == 1.0 and s[1] == pytest.approx(1.0 + CONTROL_DT)
+    assert out(shield, ctx, "shield_active")[0] == 1.0
+    ctx.SetTime(1.0 + CONTROL_DT)
+    np.testing.assert_array_equal(out(shield, ctx, "command"), s[2:4])   # the first knot
+    ctx.SetTime(1.0 + CONTROL_DT + QUICK.knot_s)
+    np.testing.assert_array_equal(out(shield, ctx, "command"), s[4:6])   # the second
+    # It does not hold the filter's command, which would drive into the mover.
+    assert not np.allclose(s[2:4], [0.4, 0.1])
+
+
+def test_the_plan_is_kept_until_the_replan_time_then_handed_back_once_solved():
+    shield, ctx = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0)
+    planned = ctx.get_discrete_state_vector().get_value().copy()
+    shield.GetInputPort("qp_status").FixValue(ctx, [QpStatus.SOLVED])
+    _update(shield, ctx, 1.0 + 10 * CONTROL_DT)             # before replan_s: no change
+    np.testing.assert_array_equal(ctx.get_discrete_state_vector().get_value(), planned)
+    _update(shield, ctx, planned[1] + QUICK.replan_s)       # due, and solved: hand back
+    assert out(shield, ctx, "shield_active")[0] == 0.0
+    np.testing.assert_array_equal(out(shield, ctx, "command"), [0.4, 0.1])
+
+
+def test_a_persisting_fallback_replans_from_the_shifted_plan():
+    shield, ctx = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0)
+    first = ctx.get_discrete_state_vector().get_value().copy()
+    _update(shield, ctx, first[1] + QUICK.replan_s)
+    second = ctx.get_discrete_state_vector().get_value()
+    assert second[0] == 1.0
+    assert second[1] == pytest.approx(first[1] + QUICK.replan_s + CONTROL_DT)
+
+
+def test_the_plan_depends_only_on_the_context():
+    a_shield, a = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    b_shield, b = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(a_shield, a, 2.0)
+    _update(b_shield, b, 2.0)
+    np.testing.assert_array_equal(a.get_discrete_state_vector().get_value(),
+                                  b.get_discrete_state_vector().get_value())
+
+
+def test_a_non_finite_input_leaves_the_command_to_the_filter():
+    shield, ctx = _shield(qp_status=[QpStatus.BAD_INPUT], robot_state=[math.nan, 0, 0],
+                          command=[0.0, 0.0])
+    _update(shield, ctx, 1.0)
+    assert out(shield, ctx, "shield_active")[0] == 0.0
+    np.testing.assert_array_equal(out(shield, ctx, "command"), [0.0, 0.0])
+
+
+def test_the_plan_keeps_clear_of_the_extrapolated_mover():
+    planner = ShieldParams(mode="sampling")
+    knots, m = planner.window_knots(), planner.knot_steps()
+    centers = extrapolated_centers(MOVER[None, :2], MOVER[None, 2:], knots * m)
+    plan = best_plan(np.zeros(5), np.zeros((knots, 2)), centers, np.array([0.3]),
+                     np.array([6.0, 0.0]), ROBOT, np.random.default_rng(0), knot_steps=m,
+                     samples=planner.samples, iterations=planner.iterations,
+                     elites=planner.elites, clearance_m=planner.clearance_m)
+    traj = drive(np.zeros(5), plan[None], ROBOT, m)
+    assert clearances(traj[..., :2], centers, np.array([0.3]), 0.3).min() > 0.1
+    # Standing still is hit (1.3 - 0.6 m at 0.3 m/s, within the window).
+    still = drive(np.zeros(5), np.zeros((1, knots, 2)), ROBOT, m)
+    assert clearances(still[..., :2], centers, np.array([0.3]), 0.3).min() < 0.0
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"mode": "magic"}, "shield.mode"), ({"window_s": math.inf}, "shield.window_s"),
+    ({"samples": 0}, "shield.samples"), ({"elites": 999}, "shield.elites"),
+    ({"knot_s": 0.26}, "shield.knot_s"), ({"replan_s": 7.0}, "shield.replan_s"),
+    ({"iterations": 1.5}, "shield.iterations"), ({"trigger": "always"}, "shield.trigger"),
+    ({"prediction": "psychic"}, "shield.prediction"), ({"accel_s": -1.0}, "shield.accel_s"),
+    ({"forecast_s": 0.0}, "shield.forecast_s")])
+def test_bad_shield_params_name_their_field(change, field):
+    with pytest.raises(ValueError, match=field):
+        ShieldParams(**change).validate()
+
+
+def test_a_lagged_plant_is_refused():
+    with pytest.raises(ValueError, match="lag_tau"):
+        PlanningShield([6.0, 0.0], [0.3], RobotParams(lag_tau=0.1), QUICK)
+
+
+def _head_on():
+    """One mover on the path, coming straight at the robot at 0.3 m/s (slower than v_max)."""
+    return Scenario(name="head_on", goal=[6.0, 0.0], max_steps=600, obstacles=[
+        Obstacle(name="a", center=[2.8, 0.0], radius=0.3, motion=Linear(velocity=[-0.3, 0.0]))])
+
+
+def _run(shield: ShieldParams):
+    params = AlphaAdjParams()
+    params.shield = shield
+    # fixed_max: the most aggressive barrier, which lets the mover come close.
+    handles = build_navigation_diagram(_head_on(), "fixed_max", OracleRiskModel(),
+                                       params=params, seed=0)
+    simulator = Simulator(handles.diagram)
+    simulator.set_monitor(handles.monitor.simulator_monitor())
+    simulator.Initialize()
+    simulator.AdvanceTo(_head_on().max_steps * CONTROL_DT)
+    traj, outcome, _ = handles.trajectory(simulator.get_context())
+    return handles, traj, outcome
+
+
+def test_without_a_shield_the_aggressive_filter_is_caught_by_a_slow_mover():
+    # The guard for the next test: the QP falls back half a second before contact, too late.
+    _, traj, outcome = _run(ShieldParams())
+    assert outcome == "collision"
+    assert (traj["qp_status"] != QpStatus.SOLVED).sum() < 60
+
+
+def test_the_forecast_shield_keeps_clear_in_the_diagram_and_replays_exactly():
+    # ('both', the default trigger, waits for the QP's fallback here, half a second before
+    # contact: too late for this head-on case; README, Results.)
+    shield = ShieldParams(mode="sampling", trigger="forecast")
+    handles, traj, outcome = _run(shield)
+    assert handles.diagram.HasSubsystemNamed("shield")
+    assert outcome != "collision" and np.min(traj["clearance_m"]) > 0.05
+    _, again, outcome_again = _run(shield)       # a fresh context: the same run
+    assert outcome_again == outcome
+    for column in traj:
+        np.testing.assert_array_equal(traj[column], again[column], err_msg=column)
+
+
+NEAR = np.array([0.9, 0.0, -0.3, 0.0])     # braking now, the robot is hit within 1.5 s
+FAR = np.array([4.0, 0.0, -0.3, 0.0])
+
+
+@pytest.mark.parametrize("trigger, status, mover, planned", [
+    ("forecast", QpStatus.SOLVED, NEAR, 1.0),           # before the QP fails
+    ("forecast", QpStatus.SOLVED, FAR, 0.0),
+    ("forecast", QpStatus.FALLBACK_ESCAPE, FAR, 1.0),
+    ("both", QpStatus.SOLVED, NEAR, 0.0),    # both must hold
+    ("both", QpStatus.FALLBACK_ESCAPE, FAR, 0.0),
+    ("both", QpStatus.FALLBACK_ESCAPE, NEAR, 1.0),
+    ("fallback", QpStatus.SOLVED, NEAR, 0.0),
+    ("fallback", QpStatus.FALLBACK_ESCAPE, FAR, 1.0)])
+def test_each_trigger_plans_when_it_says(trigger, status, mover, planned):
+    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, dc.replace(QUICK, trigger=trigger))
+    ctx = context_with(shield, command=[0.4, 0.0], qp_status=[status],
+                       robot_state=[0, 0, 0], velocity=[0.3, 0], obstacle_states=mover)
+    _update(shield, ctx, 1.0)
+    assert out(shield, ctx, "shield_active")[0] == planned
+
+
+def test_off_by_default_the_diagram_has_no_shield():
+    handles = build_navigation_diagram(_head_on(), "fixed_max", OracleRiskModel(), seed=0)
+    assert not handles.diagram.HasSubsystemNamed("shield")
+
+
+def test_the_shield_is_refused_in_real_time():
+    params = AlphaAdjParams()
+    params.shield = ShieldParams(mode="sampling")
+    params.latency.mode = "wall"
+    with pytest.raises(ValueError, match="shield.mode.*latency.mode 'wall'"):
+        params.validate()
+    params.shield.mode = "off"
+    params.validate()
+
+
+def test_the_acceleration_prediction_holds_it_then_coasts():
+    zero = np.zeros((1, 2))
+    a = np.array([[1.0, 0.0]])
+    c = extrapolated_centers(zero, zero, 120, accelerations=a, accel_s=1.0)   # 2 s at 60 Hz
+    assert c[30, 0, 0] == pytest.approx(0.5 * 0.5 ** 2)      # 0.5 s: a t^2 / 2
+    assert c[120, 0, 0] == pytest.approx(1.0 * 2.0 - 0.5)    # 2 s: 1 s of it, then 1 m/s
+    np.testing.assert_array_equal(extrapolated_centers(zero, zero + 0.3, 5),
+                                  extrapolated_centers(zero, zero + 0.3, 5,
+                                                       accelerations=zero, accel_s=1.0))
+
+
+def test_the_acceleration_memory_is_the_last_steps_velocities():
+    params = dc.replace(QUICK, prediction="acceleration")
+    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, params)
+    ctx = context_with(shield, command=[0.4, 0.0], qp_status=[QpStatus.SOLVED],
+                       robot_state=[0, 0, 0], velocity=[0, 0], obstacle_states=MOVER)
+    _update(shield, ctx, 0.0)
+    s = ctx.get_discrete_state_vector().get_value()
+    assert s.size == 2 + 2 * params.window_knots() + 3
+    np.testing.assert_array_equal(s[-3:], [-0.3, 0.0, 1.0])
+    # A mover turning toward a robot that brakes: seen at constant velocity it passes by, but
+    # its measured acceleration brings it onto the robot within forecast_s.
+    forecast = dc.replace(params, trigger="forecast")
+    verdicts = {}
+    for prediction in ("constant_velocity", "acceleration"):
+        shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, dc.replace(forecast,
+                                                                    prediction=prediction))
+        ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.SOLVED],
+                           robot_state=[0, 0, 0], velocity=[0, 0],
+                           obstacle_states=[0.5, 1.2, 0.0, 0.0])
+        _update(shield, ctx, 0.0)
+        shield.GetInputPort("obstacle_states").FixValue(ctx, [0.5, 1.2, 0.0, -0.02])
+        _update(shield, ctx, CONTROL_DT)          # -1.2 m/s^2 toward the robot's side
+        verdicts[prediction] = out(shield, ctx, "shield_active")[0]
+    assert verdicts == {"constant_velocity": 0.0, "acceleration": 1.0}
