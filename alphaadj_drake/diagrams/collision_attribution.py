@@ -13,6 +13,10 @@ driving). The label, first match wins:
 - ``struck_while_yielding``: the robot was stopped or moving away and the obstacle was
   never faster than v_max in that window: a slow mover caught a robot that should have
   been able to get out of its way.
+
+The labels judge the last second, not the run: "unavoidable" means that no escape was left
+at contact, not that none existed earlier. benchmarks/escape_search.py asks the second
+question (experiments/escape_search.py).
 """
 
 from __future__ import annotations

@@ -227,6 +227,27 @@ def _worker_init(risk: str) -> None:
     shared_risk_model(risk)
 
 
+def layout_rollout(seed: int, family: str, start: str, *, risk: str = "embedded",
+                   env: str = "toy", latency: str = "modeled", method: str = "alphaadj",
+                   spec: LayoutSpec = LayoutSpec(), params: Optional[AlphaAdjParams] = None,
+                   model=None):
+    """(scenario, RolloutResult) of layout ``seed`` in ``family`` with ``start``, as the
+    Monte-Carlo simulates it (the model is the process's shared one unless given)."""
+    from alphaadj_drake.diagrams.navigation import parse_method
+    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
+
+    params = params if params is not None else AlphaAdjParams()
+    if parse_method(method, params).fixed_alpha is not None:
+        model = None   # the rollout skips the camera and the model of a fixed alpha
+    else:
+        from alphaadj_drake.models.registry import shared_risk_model
+        model = model if model is not None else shared_risk_model(risk)
+    scenario = random_layout(seed, spec, params.robot.radius, env, family, start)
+    config = RolloutConfig(scenario=scenario, env=env, method=method, risk=risk,
+                           latency=latency, seed=int(seed), params=params, randomize=False)
+    return scenario, run_rollout(config, risk_model=model)
+
+
 def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: str = "modeled",
                method: str = "alphaadj", spec: LayoutSpec = LayoutSpec(),
                params: Optional[AlphaAdjParams] = None, model=None,
@@ -235,22 +256,12 @@ def run_layout(seed: int, *, risk: str = "embedded", env: str = "toy", latency: 
     """Simulate the layout of ``seed`` (family :func:`family_of`, start :func:`start_of`)
     and cross-check it (see the module doc); ``xcheck_states=None`` skips the cross-check,
     ``qp_audit=False`` the feasibility audit of the non-SOLVED steps (qp_audit.py)."""
-    from alphaadj_drake.diagrams.navigation import parse_method
-    from alphaadj_drake.diagrams.rollout import RolloutConfig, run_rollout
-
     params = params if params is not None else AlphaAdjParams()
     robot_radius = params.robot.radius
-    if parse_method(method, params).fixed_alpha is not None:
-        model = None   # the rollout skips the camera and the model of a fixed alpha
-    else:
-        from alphaadj_drake.models.registry import shared_risk_model
-        model = model if model is not None else shared_risk_model(risk)
     started = time.perf_counter()
     family, start = family_of(seed, families), start_of(seed, families, starts)
-    scenario = random_layout(seed, spec, robot_radius, env, family, start)
-    config = RolloutConfig(scenario=scenario, env=env, method=method, risk=risk,
-                           latency=latency, seed=int(seed), params=params, randomize=False)
-    result = run_rollout(config, risk_model=model)
+    scenario, result = layout_rollout(seed, family, start, risk=risk, env=env, latency=latency,
+                                      method=method, spec=spec, params=params, model=model)
     traj, m = result.trajectory, result.metrics
     status = traj["qp_status"]
     xcheck = (cross_check(traj, scenario, env, robot_radius, seed, xcheck_states)
