@@ -138,7 +138,9 @@ class PlannerParams:
 
     window_s: float = 6.0           # s, the plan's horizon (braking from v_max takes 0.83 s)
     knot_s: float = 0.25            # s, one (v, omega) per knot
-    replan_s: float = 0.5           # s, between plans
+    # s a plan drives before the next is made; each plan starts one step after it is made
+    # (the step's command is already out), so plans start 31 steps apart at 0.5 s.
+    replan_s: float = 0.5
     samples: int = 128              # per cross-entropy iteration
     iterations: int = 4
     elites: int = 16
@@ -159,6 +161,9 @@ class PlannerParams:
         if abs(self.knot_s - self.knot_steps() * CONTROL_DT) > 1e-9:
             raise ValueError(f"{owner}.knot_s must be a whole number of 60 Hz steps (e.g. "
                              f"0.25), got {self.knot_s!r}")
+        if abs(self.window_s - self.window_knots() * self.knot_s) > 1e-9:
+            raise ValueError(f"{owner}.window_s must be a whole number of knots (knot_s "
+                             f"{self.knot_s}), got {self.window_s!r}")
         if abs(self.replan_s - self.replan_knots() * self.knot_s) > 1e-9 \
                 or self.replan_knots() > self.window_knots():
             raise ValueError(f"{owner}.replan_s must be a whole number of knots (knot_s "
@@ -176,19 +181,23 @@ class PlannerParams:
 
 @dc.dataclass
 class ShieldParams(PlannerParams):
-    """The planning shield (systems/planning_shield.py): while the CBF-QP reports a fallback,
-    a sampled plan drives the wheels. Off by default (README, Results)."""
+    """The planning shield (systems/planning_shield.py): when the filter cannot recover
+    (``trigger``), a sampled plan drives the wheels. Off by default (README, Results)."""
 
     mode: str = "off"               # 'off' or 'sampling'
     # When a plan drives: 'fallback', while the QP reports a fallback; 'forecast', also while
-    # braking to a stop would be hit within forecast_s (obstacles at their present velocity);
+    # braking to a stop would be hit within forecast_s (obstacles as ``prediction`` sees them);
     # 'both', only while both hold (the fewest collisions on 200 Monte-Carlo layouts: README).
     trigger: str = "both"
     forecast_s: float = 1.5
-    # How the plan sees each obstacle move: at its present velocity, or also at the
-    # acceleration measured over the last step, held for accel_s and then constant velocity.
+    # How the plan (and the braking forecast) sees each obstacle move: at its present
+    # velocity, or also at the acceleration measured over the last step, held for accel_s and
+    # then constant velocity. A measured acceleration above max_accel (m/s^2) is read as a jump
+    # in velocity (a !Triggered obstacle starting) and left out; the layouts' movers stay
+    # below 1.3 m/s^2.
     prediction: str = "constant_velocity"
     accel_s: float = 1.0
+    max_accel: float = 2.0
 
     def validate(self, owner: str = "shield") -> None:
         if self.mode not in SHIELD_MODES:
@@ -202,6 +211,7 @@ class ShieldParams(PlannerParams):
             raise ValueError(f"{owner}.prediction must be one of "
                              f"{', '.join(SHIELD_PREDICTIONS)}, got {self.prediction!r}")
         require_finite(owner, "accel_s", self.accel_s, low=0.0)
+        require_finite(owner, "max_accel", self.max_accel, low=0.0, low_open=True)
         super().validate(owner)
 
 

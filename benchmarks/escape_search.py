@@ -34,21 +34,31 @@ from alphaadj_drake.experiments.escape_search import (  # noqa: E402
 from alphaadj_drake.experiments.monte_carlo import _worker_init, layout_rollout  # noqa: E402
 from alphaadj_drake.experiments.pool import map_unordered  # noqa: E402
 from alphaadj_drake.params import AlphaAdjParams  # noqa: E402
+from alphaadj_drake.scenarios.schema import ENVIRONMENTS  # noqa: E402
 
 
 def run_params(record: dict) -> AlphaAdjParams:
     """The AlphaAdjParams a Monte-Carlo JSON records (its 'params'; a section it lacks, e.g.
     one added since, keeps its default); ValueError names a field that does not fit."""
     params = AlphaAdjParams()
+    if record is not None and not isinstance(record, dict):
+        raise ValueError(f"the JSON's 'params' must be an object, got {type(record).__name__}")
     for section, values in (record or {}).items():
-        if not hasattr(params, section) or not isinstance(values, dict):
+        if not hasattr(params, section):
             raise ValueError(f"params.{section} in the JSON is not a section of "
                              f"AlphaAdjParams: was the file written by another version?")
+        if not isinstance(values, dict):
+            raise ValueError(f"params.{section} in the JSON must be an object of fields, "
+                             f"got {values!r}")
         try:
             setattr(params, section, type(getattr(params, section))(**values))
         except TypeError as e:
             raise ValueError(f"params.{section} in the JSON does not fit: {e}") from None
-    return params.validate()
+    params.validate()
+    if params.robot.lag_tau != 0.0:
+        raise ValueError("params.robot.lag_tau in the JSON is not 0: the search models the "
+                         "plant without the lag, so it cannot judge this run")
+    return params
 
 
 def _task(item: tuple) -> dict:
@@ -71,21 +81,25 @@ def _task(item: tuple) -> dict:
 def collision_rows(data: dict, seeds=None) -> list[dict]:
     """The layout rows of a monte_carlo.py --json file to search: its AlphaAdj collisions, or
     the rows of ``seeds`` (any outcome); ValueError names what is missing."""
-    layouts = data.get("layouts")
+    layouts = data.get("layouts") if isinstance(data, dict) else None
     if not isinstance(layouts, list):
         raise ValueError("the JSON has no 'layouts' list: give a file written by "
                          "benchmarks/monte_carlo.py --json")
     if not layouts:
         raise ValueError("the JSON's 'layouts' list is empty")
+    if not all(isinstance(r, dict) for r in layouts):
+        raise ValueError("every entry of 'layouts' must be an object (a layout row)")
     method = layouts[0].get("method", "alphaadj")   # the run's own; compared ones follow it
     main = [r for r in layouts if r.get("method", "alphaadj") == method]
     for i, r in enumerate(main):
-        missing = [k for k in ("seed", "family", "start", "outcome") if k not in r]
+        missing = [k for k in ("seed", "family", "start", "outcome", "steps") if k not in r]
         if missing:
             raise ValueError(f"layouts[{i}] lacks {', '.join(missing)}: rerun "
                              f"benchmarks/monte_carlo.py, which writes them")
     if seeds is None:
         return [r for r in main if r["outcome"] == "collision"]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds lists a seed twice: {seeds}")
     by_seed = {r["seed"]: r for r in main}
     absent = [s for s in seeds if s not in by_seed]
     if absent:
@@ -165,9 +179,11 @@ def main(argv=None) -> int:
         leads = parse_leads(args.leads) if args.leads is not None else ()
         rows = collision_rows(data, seeds)
         params = run_params(data.get("params"))
-    except (OSError, ValueError, TypeError) as e:
+    except (OSError, ValueError, TypeError) as e:   # json.JSONDecodeError is a ValueError
         parser.error(str(e))
     env = data.get("env", "toy")
+    if env not in ENVIRONMENTS:
+        parser.error(f"the JSON's env must be one of {ENVIRONMENTS}, got {env!r}")
     risk = data.get("risk", "embedded")
     items = [(r["seed"], r["family"], r["start"], env, params, p, leads, risk,
               r.get("method", "alphaadj")) for r in rows for p in PREDICTIONS]
@@ -175,12 +191,17 @@ def main(argv=None) -> int:
           f"{', '.join(PREDICTIONS)}; {args.jobs} processes", flush=True)
     started = time.perf_counter()
     searched = {}
-    for _, row, error in map_unordered(_task, items, jobs=args.jobs, threads=1,
-                                       initializer=_worker_init if leads else None,
-                                       initargs=(risk,) if leads else ()):
-        if error is not None:
-            raise error
+    failed = []
+    for item, row, error in map_unordered(_task, items, jobs=args.jobs, threads=1,
+                                          initializer=_worker_init if leads else None,
+                                          initargs=(risk,) if leads else ()):
+        if error is not None:   # one bad layout must not lose the others' rows
+            failed.append(f"layout {item[0]} ({item[5]}): {type(error).__name__}: {error}")
+            continue
         searched[(row["seed"], row["prediction"])] = row
+    for line in failed:
+        print(line, file=sys.stderr)
+    rows = [r for r in rows if all((r["seed"], p) in searched for p in PREDICTIONS)]
     print("seed  family    start  label                   fast  MC contact s  "
           + "  ".join(f"{p}: outcome, least clearance m" for p in PREDICTIONS))
     for r in rows:
@@ -203,9 +224,9 @@ def main(argv=None) -> int:
     print(f"total wall time: {time.perf_counter() - started:.0f} s")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"source": args.monte_carlo_json, "rows": list(searched.values())},
-                      f, indent=1)
-    return 0
+            json.dump({"source": args.monte_carlo_json, "rows": list(searched.values()),
+                       "failed": failed}, f, indent=1)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

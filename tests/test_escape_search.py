@@ -89,9 +89,11 @@ def test_a_slow_head_on_mover_is_avoidable_and_the_witness_is_drivable():
 
 
 def test_standing_still_would_collide_so_the_search_moves():
-    # The check the witness must beat: a robot that stays at rest is hit at t = 1.9/0.3 s.
+    # The check the witness must beat: a robot that stays at rest is hit (at t = 1.9/0.3 s).
+    t = np.arange(481) * CONTROL_DT
+    assert (np.abs(2.5 - 0.3 * t) - 0.6).min() < 0.0
     result = search_escape(_head_on(0.3), ROBOT, QUICK)
-    assert np.abs(result.states[:, :2]).max() > 0.3
+    assert result.witness and np.abs(result.states[:, :2]).max() > 0.3
 
 
 def test_a_closing_ring_is_not_avoidable():
@@ -205,6 +207,15 @@ def test_the_benchmark_searches_the_collisions_of_the_main_method():
         bench.collision_rows({"summary": {}})
     with pytest.raises(ValueError, match="family"):
         bench.collision_rows({"layouts": [{"seed": 1, "outcome": "goal"}]})
+    with pytest.raises(ValueError, match="steps"):
+        bench.collision_rows({"layouts": [{"seed": 1, "outcome": "goal", "family": "dense",
+                                           "start": "plain"}]})
+    with pytest.raises(ValueError, match="object"):
+        bench.collision_rows({"layouts": [3]})
+    with pytest.raises(ValueError, match="layouts"):
+        bench.collision_rows([1, 2])
+    with pytest.raises(ValueError, match="twice"):
+        bench.collision_rows(data, [1, 1])
 
 
 def test_the_benchmark_counts_witnesses_per_group():
@@ -239,3 +250,21 @@ def test_the_benchmark_reads_the_runs_params_and_defaults_a_missing_section():
         bench.run_params({"cbf": {"padding": 0.15, "typo": 1}})
     with pytest.raises(ValueError, match="padding"):
         bench.run_params({"cbf": {"padding": -1.0}})
+    with pytest.raises(ValueError, match="params.cbf.*object"):
+        bench.run_params({"cbf": None})
+    with pytest.raises(ValueError, match="'params' must be an object"):
+        bench.run_params([1])
+    with pytest.raises(ValueError, match="lag_tau"):
+        bench.run_params({"robot": {"lag_tau": 0.05}})
+
+
+def test_the_benchmark_marks_each_lead_and_flags_a_rerun_that_differs():
+    bench = _benchmark()
+    rows = [_row(2, "collision")]
+    lead = [{"witness": False}, {"witness": True}]
+    searched = {(2, p): {"rollout_outcome": "collision", "rollout_steps": 100, "leads": lead}
+                for p in ("exact", "constant_velocity")}
+    text = bench.format_leads(rows, searched, (0.5, 1.0))
+    assert "0.5 1" in text and text.count("x ok") == 2 and "differs" not in text
+    searched[(2, "exact")]["rollout_steps"] = 99
+    assert "(the rerun differs from the file)" in bench.format_leads(rows, searched, (0.5, 1.0))

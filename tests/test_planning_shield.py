@@ -246,3 +246,25 @@ def test_the_acceleration_memory_is_the_last_steps_velocities():
         _update(shield, ctx, CONTROL_DT)          # -1.2 m/s^2 toward the robot's side
         verdicts[prediction] = out(shield, ctx, "shield_active")[0]
     assert verdicts == {"constant_velocity": 0.0, "acceleration": 1.0}
+
+
+def test_a_velocity_jump_is_not_read_as_an_acceleration():
+    # A !Triggered obstacle starting: 0 -> 0.4 m/s in one step (24 m/s^2 if differenced).
+    # Held for a second that would carry it 12 m; left out, it moves on at 0.4 m/s and
+    # misses a robot 3 m away within the 1.5 s forecast.
+    params = dc.replace(QUICK, trigger="forecast", prediction="acceleration")
+    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, params)
+    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.SOLVED],
+                       robot_state=[0, 0, 0], velocity=[0, 0],
+                       obstacle_states=[3.0, 0.0, 0.0, 0.0])
+    _update(shield, ctx, 0.0)
+    shield.GetInputPort("obstacle_states").FixValue(ctx, [3.0, 0.0, -0.4, 0.0])
+    _update(shield, ctx, CONTROL_DT)
+    assert out(shield, ctx, "shield_active")[0] == 0.0
+    with pytest.raises(ValueError, match="shield.max_accel"):
+        dc.replace(params, max_accel=0.0).validate()
+
+
+def test_a_window_that_is_not_whole_knots_is_refused():
+    with pytest.raises(ValueError, match="shield.window_s"):
+        dc.replace(QUICK, window_s=0.1, replan_s=0.25).validate()

@@ -15,8 +15,10 @@ above which only progress to the goal counts), refits a Gaussian to the elites f
 iterations, and commits the best sample's first ``replan_s``. The episode ends as the
 rollout's does: a collision (circles touch) beats the goal, which beats the step budget.
 
-The planner is the planning shield's (systems/planning_shield.py :func:`best_plan`): with
-'constant_velocity' predictions the search is that shield's planner driving on its own.
+The planner is the planning shield's code (systems/planning_shield.py :func:`best_plan`) with
+the search's own sizes (256 samples, 5 iterations, clearance capped at 5 cm, a plan every 30
+steps); the shield's are smaller and it waits for a trigger, so the search's
+'constant_velocity' figures are not the shield's.
 
 A trajectory that reaches the goal or the budget without contact is a **witness**: a base
 with these limits could have avoided the collision. Not finding one is evidence, not a

@@ -143,7 +143,9 @@ def best_plan(x, plan, centers, radii, goal, robot: RobotParams, rng, *, knot_st
 class PlanningShield(LeafSystem):
     """Inputs ``command`` (v, omega: the filter's), ``qp_status``, ``robot_state``,
     ``velocity`` and ``obstacle_states``; outputs ``command`` (to the wheels) and
-    ``shield_active`` (1 while a plan drives). Discrete state: [active, t_plan, plan (2K)]."""
+    ``shield_active`` (1 while a plan drives). Discrete state: [active, t_plan, plan (2K)],
+    and with prediction 'acceleration' the last step's obstacle velocities (2n) and a flag
+    saying they were seen."""
 
     def __init__(self, goal, obstacle_radii, robot: RobotParams, params: ShieldParams,
                  seed: int = 0):
@@ -228,6 +230,8 @@ class PlanningShield(LeafSystem):
         last = memory[:-1].reshape(-1, 2)
         accelerations = (velocities - last) / CONTROL_DT if memory[-1] > 0.5 \
             else np.zeros_like(velocities)
+        jumped = np.linalg.norm(accelerations, axis=1) > self._p.max_accel
+        accelerations[jumped] = 0.0   # a velocity jump, not a motion to extrapolate
         if np.all(np.isfinite(velocities)):
             memory[:-1], memory[-1] = velocities.reshape(-1), 1.0
         return accelerations
