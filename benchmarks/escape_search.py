@@ -61,21 +61,22 @@ def run_params(record: dict) -> AlphaAdjParams:
     return params
 
 
-def _task(item: tuple) -> dict:
-    seed, family, start, env, params, prediction, leads, risk, method = item
-    config = EscapeSearchConfig(prediction=prediction)
-    row = layout_escape(seed, family, start, env, params.robot, config)
+def _task(item: tuple) -> list[dict]:
+    """One layout's rows, one per prediction; with leads the run's rollout runs once for
+    both (deterministic: the file's contact step) and each searches from its states."""
+    seed, family, start, env, params, leads, risk, method = item
+    configs = [EscapeSearchConfig(prediction=p) for p in PREDICTIONS]
+    rows = [layout_escape(seed, family, start, env, params.robot, c) for c in configs]
     if leads:
-        # The run's own rollout again (deterministic: the same contact step), then the
-        # search from its state each lead before contact.
         scenario, rollout = layout_rollout(seed, family, start, risk=risk, env=env,
                                            method=method, params=params)
         step = int(rollout.metrics["steps"])
-        row["rollout_outcome"], row["rollout_steps"] = rollout.metrics["outcome"], step
-        row["leads"] = (escape_leads(scenario, rollout.trajectory, step, leads,
-                                     params.robot, config)
-                        if rollout.metrics["outcome"] == "collision" else [])
-    return row
+        collided = rollout.metrics["outcome"] == "collision"
+        for row, config in zip(rows, configs, strict=True):
+            row["rollout_outcome"], row["rollout_steps"] = rollout.metrics["outcome"], step
+            row["leads"] = (escape_leads(scenario, rollout.trajectory, step, leads,
+                                         params.robot, config) if collided else [])
+    return rows
 
 
 def collision_rows(data: dict, seeds=None) -> list[dict]:
@@ -185,20 +186,20 @@ def main(argv=None) -> int:
     if env not in ENVIRONMENTS:
         parser.error(f"the JSON's env must be one of {ENVIRONMENTS}, got {env!r}")
     risk = data.get("risk", "embedded")
-    items = [(r["seed"], r["family"], r["start"], env, params, p, leads, risk,
-              r.get("method", "alphaadj")) for r in rows for p in PREDICTIONS]
+    items = [(r["seed"], r["family"], r["start"], env, params, leads, risk,
+              r.get("method", "alphaadj")) for r in rows]
     print(f"{len(rows)} layouts of {args.monte_carlo_json} (env {env}), predictions "
           f"{', '.join(PREDICTIONS)}; {args.jobs} processes", flush=True)
     started = time.perf_counter()
     searched = {}
     failed = []
-    for item, row, error in map_unordered(_task, items, jobs=args.jobs, threads=1,
-                                          initializer=_worker_init if leads else None,
-                                          initargs=(risk,) if leads else ()):
+    for item, found, error in map_unordered(_task, items, jobs=args.jobs, threads=1,
+                                            initializer=_worker_init if leads else None,
+                                            initargs=(risk,) if leads else ()):
         if error is not None:   # one bad layout must not lose the others' rows
-            failed.append(f"layout {item[0]} ({item[5]}): {type(error).__name__}: {error}")
+            failed.append(f"layout {item[0]}: {type(error).__name__}: {error}")
             continue
-        searched[(row["seed"], row["prediction"])] = row
+        searched.update({(row["seed"], row["prediction"]): row for row in found})
     for line in failed:
         print(line, file=sys.stderr)
     rows = [r for r in rows if all((r["seed"], p) in searched for p in PREDICTIONS)]
@@ -213,11 +214,10 @@ def main(argv=None) -> int:
         print(f"{r['seed']:4d}  {r['family']:8s}  {r['start']:5s}  "
               f"{str(attribution.get('collision_label')):22s}  {str(bool(r.get('fast_mover'))):5s} "
               f"{'' if contact is None else format(contact, '.2f'):>12s}  {cells}")
-        mismatch = {searched[(r['seed'], p)]['n_obstacles'] for p in PREDICTIONS} - {
-            r.get("n_obstacles", searched[(r["seed"], PREDICTIONS[0])]["n_obstacles"])}
-        if mismatch:
-            print(f"  layout {r['seed']}: rebuilt with {mismatch} obstacles, the file says "
-                  f"{r.get('n_obstacles')}: not the run's layout", file=sys.stderr)
+        rebuilt = searched[(r["seed"], PREDICTIONS[0])]["n_obstacles"]
+        if r.get("n_obstacles", rebuilt) != rebuilt:
+            print(f"  layout {r['seed']}: rebuilt with {rebuilt} obstacles, the file says "
+                  f"{r['n_obstacles']}: not the run's layout", file=sys.stderr)
     if leads:
         print(format_leads(rows, searched, leads))
     print("\n".join(format_counts(rows, searched)))
