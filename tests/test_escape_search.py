@@ -18,6 +18,7 @@ from alphaadj_drake.experiments.escape_search import (
 from alphaadj_drake.params import CONTROL_DT, PlannerParams, RobotParams
 from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario, SinusoidY, Triggered
 from alphaadj_drake.systems.differential_drive_robot import step_differential_drive
+from alphaadj_drake.systems.planning_shield import drive_positions
 
 ROBOT = RobotParams()
 QUICK_PLANNER = PlannerParams(window_s=4.0, samples=64, iterations=3, elites=8,
@@ -51,6 +52,15 @@ def test_drive_is_the_plant_step_by_step():
         assert np.abs(diff).max() < 1e-9
 
 
+def test_drive_positions_are_drives_first_two_columns_exactly():
+    rng = np.random.default_rng(5)
+    x0 = np.array([1.0, 2.0, -2.5, -0.3, 0.4])
+    commands = rng.uniform(-1.0, 1.0, (7, 5, 2))
+    commands[:, 2, 1] = 0.0   # a straight knot: the other branch of the arc
+    np.testing.assert_array_equal(drive_positions(x0, commands, ROBOT, 12),
+                                  drive(x0, commands, ROBOT, 12)[..., :2])
+
+
 def test_drive_refuses_a_lagged_plant():
     with pytest.raises(ValueError, match="lag_tau"):
         drive(np.zeros(5), np.zeros((1, 1, 2)), RobotParams(lag_tau=0.1), 15)
@@ -63,6 +73,14 @@ def test_clearances_are_circle_gaps_to_the_nearest_obstacle():
     got = clearances(xy, centers, radii, robot_radius=0.3)
     np.testing.assert_allclose(got, [[1.0 - 0.5, 1.0 - 0.8]])
     assert np.isinf(clearances(xy, np.zeros((2, 0, 2)), np.zeros(0), 0.3)).all()
+
+
+def test_clearances_equal_the_norm_of_every_pair_on_random_scenes():
+    rng = np.random.default_rng(8)
+    xy, centers = rng.normal(0, 2, (5, 9, 2)), rng.normal(0, 2, (9, 4, 2))
+    radii = rng.uniform(0.1, 0.5, 4)
+    pairs = np.linalg.norm(xy[:, :, None, :] - centers[None], axis=-1) - radii - 0.3
+    np.testing.assert_array_equal(clearances(xy, centers, radii, 0.3), pairs.min(axis=-1))
 
 
 def _head_on(speed):

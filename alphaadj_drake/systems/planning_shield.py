@@ -39,8 +39,26 @@ def drive(x0, commands: np.ndarray, robot: RobotParams, knot_steps: int,
     """States (N, S * knot_steps + 1, 5) of the plant from ``x0`` (x, y, psi, v, omega) under
     commands (N, S, 2), each held for ``knot_steps`` steps: the clamps, rate limits and arcs
     of :func:`step_differential_drive`, vectorized over samples and steps (lag_tau must be 0)."""
+    xy, sin_next, cos_next, v, w = _arcs(x0, commands, robot, knot_steps, dt)
+    states = np.empty(xy.shape[:2] + (5,))
+    states[..., :2] = xy
+    states[:, 0, 2:] = x0[2:]
+    states[:, 1:, 2] = np.arctan2(sin_next, cos_next)
+    states[:, 1:, 3], states[:, 1:, 4] = v, w
+    return states
+
+
+def drive_positions(x0, commands: np.ndarray, robot: RobotParams, knot_steps: int,
+                    dt: float = CONTROL_DT) -> np.ndarray:
+    """(N, S * knot_steps + 1, 2): the x, y columns of :func:`drive`, without the rest."""
+    return _arcs(x0, commands, robot, knot_steps, dt)[0]
+
+
+def _arcs(x0, commands, robot: RobotParams, knot_steps: int, dt: float) -> tuple:
+    """Positions (N, K + 1, 2), and per step sin and cos of the heading after it, v, omega."""
     if robot.lag_tau != 0.0:
         raise ValueError(f"robot.lag_tau must be 0 for a sampled plan, got {robot.lag_tau!r}")
+    x0 = np.asarray(x0, dtype=float)
     commands = np.asarray(commands, dtype=float)
     n, s = commands.shape[:2]
     target_v = np.clip(commands[..., 0], -robot.v_max, robot.v_max)
@@ -61,29 +79,31 @@ def drive(x0, commands: np.ndarray, robot: RobotParams, knot_steps: int,
     psi_prev = float(x0[2]) + np.concatenate((np.zeros((n, 1)),
                                               np.cumsum(w[:, :-1] * dt, axis=1)), axis=1)
     psi_next = psi_prev + w * dt
+    sin_next, cos_next = np.sin(psi_next), np.cos(psi_next)
     turning = np.abs(w) >= 1e-9
     safe_w = np.where(turning, w, 1.0)
-    dx = np.where(turning, v / safe_w * (np.sin(psi_next) - np.sin(psi_prev)),
+    dx = np.where(turning, v / safe_w * (sin_next - np.sin(psi_prev)),
                   v * dt * np.cos(psi_prev))
-    dy = np.where(turning, -v / safe_w * (np.cos(psi_next) - np.cos(psi_prev)),
+    dy = np.where(turning, -v / safe_w * (cos_next - np.cos(psi_prev)),
                   v * dt * np.sin(psi_prev))
-    states = np.empty((n, s * knot_steps + 1, 5))
-    states[:, 0] = x0
-    states[:, 1:, 0] = float(x0[0]) + np.cumsum(dx, axis=1)
-    states[:, 1:, 1] = float(x0[1]) + np.cumsum(dy, axis=1)
-    states[:, 1:, 2] = np.arctan2(np.sin(psi_next), np.cos(psi_next))
-    states[:, 1:, 3], states[:, 1:, 4] = v, w
-    return states
+    xy = np.empty((n, s * knot_steps + 1, 2))
+    xy[:, 0] = x0[:2]
+    xy[:, 1:, 0] = float(x0[0]) + np.cumsum(dx, axis=1)
+    xy[:, 1:, 1] = float(x0[1]) + np.cumsum(dy, axis=1)
+    return xy, sin_next, cos_next, v, w
 
 
 def clearances(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray,
                robot_radius: float) -> np.ndarray:
     """(N, K): the least circle clearance to any obstacle of robot centres ``xy`` (N, K, 2)
     against obstacle centres (K, n, 2) at the same steps; +inf without obstacles."""
-    if centers.shape[1] == 0:
-        return np.full(xy.shape[:2], np.inf)
-    gaps = np.linalg.norm(xy[:, :, None, :] - centers[None], axis=-1) - radii - robot_radius
-    return gaps.min(axis=-1)
+    least = np.full(xy.shape[:2], np.inf)
+    x, y = xy[..., 0], xy[..., 1]
+    for j, radius in enumerate(np.broadcast_to(radii, centers.shape[1:2])):
+        # One obstacle at a time: no (N, K, n, 2) temporary, the same sums as a norm.
+        dx, dy = x - centers[:, j, 0], y - centers[:, j, 1]
+        np.minimum(least, np.sqrt(dx * dx + dy * dy) - radius - robot_radius, out=least)
+    return least
 
 
 def extrapolated_centers(centers: np.ndarray, velocities: np.ndarray, steps: int,
@@ -112,9 +132,10 @@ def window_scores(x, candidates, centers, radii, goal, robot, knot_steps: int,
                   clearance_m: float) -> np.ndarray:
     """Per candidate: CLEARANCE_WEIGHT x its least clearance capped at ``clearance_m``,
     minus its nearest approach to the goal."""
-    traj = drive(x, candidates, robot, knot_steps)
-    least = clearances(traj[..., :2], centers, radii, robot.radius).min(axis=1)
-    to_goal = np.linalg.norm(traj[..., :2] - goal, axis=-1).min(axis=1)
+    xy = drive_positions(x, candidates, robot, knot_steps)
+    least = clearances(xy, centers, radii, robot.radius).min(axis=1)
+    dx, dy = xy[..., 0] - goal[0], xy[..., 1] - goal[1]
+    to_goal = np.sqrt(dx * dx + dy * dy).min(axis=1)
     return CLEARANCE_WEIGHT * np.minimum(least, clearance_m) - to_goal
 
 
@@ -216,9 +237,9 @@ class PlanningShield(LeafSystem):
         """Braking to a stop from ``x`` keeps clear of every obstacle, as predicted, for
         forecast_s."""
         steps = max(1, round(self._p.forecast_s / CONTROL_DT))
-        traj = drive(x, np.zeros((1, 1, 2)), self._robot, steps)
+        xy = drive_positions(x, np.zeros((1, 1, 2)), self._robot, steps)
         predicted = self._predicted(centers, velocities, accelerations, steps)
-        return bool(clearances(traj[..., :2], predicted, self._radii,
+        return bool(clearances(xy, predicted, self._radii,
                                self._robot.radius).min() >= 0.0)
 
     def _accelerations(self, s: np.ndarray, velocities: np.ndarray):
