@@ -194,10 +194,14 @@ class ShieldParams(PlannerParams):
     # velocity, or also at the acceleration measured over the last step, held for accel_s and
     # then constant velocity. A measured acceleration above max_accel (m/s^2) is read as a jump
     # in velocity (a !Triggered obstacle starting) and left out; the layouts' movers stay
-    # below 1.3 m/s^2.
-    prediction: str = "constant_velocity"
+    # below 1.3 m/s^2. 'acceleration' (16 collisions against 48 on the 1000 Monte-Carlo
+    # layouts, session 15).
+    prediction: str = "acceleration"
     accel_s: float = 1.0
     max_accel: float = 2.0
+    # A plan every 0.25 s (one knot) while the shield drives: 11 collisions against 16 on
+    # the 1000 layouts, and 6 failed runs against 10 in the paper's `dynamic` (session 16).
+    replan_s: float = 0.25
 
     def validate(self, owner: str = "shield") -> None:
         if self.mode not in SHIELD_MODES:

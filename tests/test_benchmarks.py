@@ -142,3 +142,37 @@ def test_monte_carlo_refuses_seeds_with_a_layout_range(capsys):
         with pytest.raises(SystemExit) as exit_:
             mc.main(argv)
         assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_dynamic_phase_draws_the_sweepers_over_the_cycle_it_is_given():
+    from alphaadj_drake.scenarios.schema import load_scenario
+
+    bench = _import_benchmark("dynamic_phase")
+    shipped = [ob.motion.phase for ob in load_scenario("dynamic").obstacles]
+    drawn = np.array([[ob.motion.phase - p0 for ob, p0 in
+                       zip(bench.phase_scenario(np.pi, 0.3).randomized(seed).obstacles,
+                           shipped, strict=True)] for seed in range(40)])
+    assert np.all(np.abs(drawn) <= np.pi) and np.abs(drawn).max() > 2.0
+    narrow = [ob.motion.phase - p0 for ob, p0 in
+              zip(bench.phase_scenario(0.2, 0.3).randomized(3).obstacles, shipped, strict=True)]
+    assert max(abs(d) for d in narrow) <= 0.2
+
+
+@pytest.mark.parametrize("flags, named", [(["--envs", "moon"], "--envs"),
+                                          (["--methods", "alphaadj,alphaadj"], "--methods"),
+                                          (["--phase-rad", "4"], "--phase-rad"),
+                                          (["--seeds", "0"], "--seeds")])
+def test_dynamic_phase_refuses_bad_flags_by_name(flags, named, capsys):
+    bench = _import_benchmark("dynamic_phase")
+    with pytest.raises(SystemExit):
+        bench.main(flags)
+    assert named in capsys.readouterr().err
+
+
+def test_bench_shield_times_a_plan_on_a_layout():
+    from alphaadj_drake.experiments.layouts import random_layout
+    from alphaadj_drake.params import RobotParams, ShieldParams
+
+    bench = _import_benchmark("bench_shield")
+    quick = ShieldParams(mode="sampling", window_s=1.0, samples=8, iterations=1, elites=2)
+    assert 0.0 < bench.plan_ms(random_layout(0, family="dense"), quick, RobotParams(), 1) < 5e3

@@ -14,7 +14,8 @@ either; 'both': the two at once, the default).
 
 The plan is the one :func:`best_plan` scores best: the plant's own model (clamps, rate
 limits, arcs: :func:`drive`), each obstacle's present centre and velocity extrapolated over
-``window_s`` (all the CBF rows know), least clearance first (capped at ``clearance_m``),
+``window_s`` (all the CBF rows know; with ``prediction`` 'acceleration', the default, also
+the acceleration measured over the last step), least clearance first (capped at ``clearance_m``),
 then progress to the goal. The plan and the time it was made are discrete state, and each
 plan's draws come from a generator seeded by (seed, step), so a fresh context replays the
 same run.
