@@ -393,7 +393,7 @@ class AlphaAdjParams:
             getattr(self, f.name).validate()
         if self.shield.mode != "off" and self.latency.mode == "wall":
             raise ValueError("shield.mode 'sampling' cannot run with latency.mode 'wall': a "
-                             "plan takes about 0.1 s of numpy, several 16.7 ms control steps, "
+                             "plan takes 25-45 ms of numpy, two or three 16.7 ms control steps, "
                              "so a real-time loop would miss its deadlines; use "
                              "shield.mode 'off' there")
         if self.unicycle.mode == "heading_safe" and self.unicycle.safe_margin > self.cbf.padding:

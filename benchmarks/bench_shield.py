@@ -4,9 +4,10 @@ ShieldParams sizes, on Monte-Carlo layouts grouped by obstacle count.
     python3 benchmarks/bench_shield.py [--layouts 30] [--repeats 5]
 
 Each plan starts from the layout's start at 0.3 m/s, with every obstacle extrapolated at its
-velocity at t = 0 over the window (the shield's 'constant_velocity' prediction), and its
-previous plan empty, as at a first trigger. A plan is made at most once per replan_s (0.5 s),
-so the figure says whether the shield could run at 60 Hz (16.7 ms a step) in real time.
+velocity at t = 0 over the window (the extrapolation is made before the clock starts, so the
+prediction does not change the figure), and its previous plan empty, as at a first trigger.
+A plan is made at most once per replan_s (0.25 s) while the shield drives, so the figure says
+whether a plan fits inside one 60 Hz step (16.7 ms), as a real-time loop would need.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from alphaadj_drake.scenarios.schema import ObstacleMotion  # noqa: E402
 from alphaadj_drake.systems.planning_shield import best_plan, extrapolated_centers  # noqa: E402
 
 GROUPS = ((0, 5), (6, 10), (11, 99))   # obstacle counts, inclusive
+STEP_MS = 1e3 / 60.0
 
 
 def plan_ms(scenario, params: ShieldParams, robot: RobotParams, repeats: int) -> float:
@@ -69,12 +71,14 @@ def main(argv=None) -> int:
         group = next(g for g in GROUPS if g[0] <= n <= g[1])
         by_group[group].append(plan_ms(scenario, params, robot, args.repeats))
     print(f"| plan ({params.samples} samples x {params.iterations} iterations, "
-          f"{params.window_s:g} s window), obstacles | layouts | median | max | goal |")
+          f"{params.window_s:g} s window), obstacles | layouts | median | max of the layouts' "
+          f"medians | inside one 60 Hz step ({STEP_MS:.1f} ms) |")
     print("| --- | --- | --- | --- | --- |")
     for (lo, hi), values in by_group.items():
         if values:
-            print(f"| {lo}-{hi if hi < 99 else 'more'} | {len(values)} | {statistics.median(values):.1f} ms | "
-                  f"{max(values):.1f} ms | <= 16.7 ms for a plan inside one 60 Hz step |")
+            median = statistics.median(values)
+            print(f"| {lo}{'-' + str(hi) if hi < 99 else '+'} | {len(values)} | {median:.1f} ms | "
+                  f"{max(values):.1f} ms | {'met' if median <= STEP_MS else 'missed'} |")
     print(f"machine ref {ref:.1f} ms (benchmarks/machine_speed.py), {reference_ms():.1f} ms after")
     return 0
 

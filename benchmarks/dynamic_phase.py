@@ -8,7 +8,8 @@ phase_rad`), so every seed meets them at about the same point of their cycle. Th
 outpace the robot (peaks 0.66 and 1.27 m/s against v_max 0.5 m/s), so no barrier on the present
 velocity guarantees anything, and the outcome can hinge on that phase. This runs each method on
 the scene with the phase drawn within +-``--phase-rad`` instead (pi: the whole cycle), the same
-seeds otherwise, and prints outcomes and the least margin per method. `--phase-rad 0.2` is the
+seeds otherwise, and prints per method the outcomes and the mean least margin of the runs
+without a collision. `--phase-rad 0.2` is the
 shipped scene.
 """
 

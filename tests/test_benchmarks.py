@@ -162,17 +162,23 @@ def test_dynamic_phase_draws_the_sweepers_over_the_cycle_it_is_given():
                                           (["--methods", "alphaadj,alphaadj"], "--methods"),
                                           (["--phase-rad", "4"], "--phase-rad"),
                                           (["--seeds", "0"], "--seeds")])
-def test_dynamic_phase_refuses_bad_flags_by_name(flags, named, capsys):
+def test_dynamic_phase_refuses_bad_flags_by_name(flags, named, capsys, monkeypatch):
+    import alphaadj_drake.experiments.pool as pool
+
+    def no_rollouts(*args, **kwargs):
+        raise AssertionError("a bad flag must stop the benchmark before any rollout")
+
+    monkeypatch.setattr(pool, "map_unordered", no_rollouts)
     bench = _import_benchmark("dynamic_phase")
     with pytest.raises(SystemExit):
         bench.main(flags)
-    assert named in capsys.readouterr().err
+    assert named in capsys.readouterr().err.split("error:", 1)[1]
 
 
-def test_bench_shield_times_a_plan_on_a_layout():
-    from alphaadj_drake.experiments.layouts import random_layout
-    from alphaadj_drake.params import RobotParams, ShieldParams
-
+def test_bench_shield_prints_a_row_per_obstacle_group(capsys):
     bench = _import_benchmark("bench_shield")
-    quick = ShieldParams(mode="sampling", window_s=1.0, samples=8, iterations=1, elites=2)
-    assert 0.0 < bench.plan_ms(random_layout(0, family="dense"), quick, RobotParams(), 1) < 5e3
+    assert bench.main(["--layouts", "2", "--repeats", "1"]) == 0
+    rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| 0-5 ")
+            or ln.startswith("| 6-10 ") or ln.startswith("| 11+ ")]
+    assert rows and all(ln.rstrip().endswith(("| met |", "| missed |")) for ln in rows)
+    assert sum(int(ln.split("|")[2]) for ln in rows) == 2   # each layout in one group

@@ -66,7 +66,10 @@ MODULES: dict[str, tuple[str, ...]] = {
             "test_wall_lag_monitor_measures_lateness_against_real_time")),
     "systems/navigation_monitor.py": ("tests/test_systems.py",),
     "systems/risk_memory.py": ("tests/test_risk_memory.py",),
-    "systems/planning_shield.py": ("tests/test_planning_shield.py", "tests/test_escape_search.py"),
+    "systems/planning_shield.py": (
+        "tests/test_planning_shield.py", "tests/test_escape_search.py",
+        # a node-id prefix: the benchmark's tests import benchmarks/, which is not copied
+        "--deselect=tests/test_escape_search.py::test_the_benchmark_"),
     "systems/scene_pose_source.py": ("tests/test_scene.py",),
     "systems/egocentric_camera.py": ("tests/test_camera.py",),
     "models/server.py": tuple(f"tests/test_server.py::{t}" for t in (  # the validation ones

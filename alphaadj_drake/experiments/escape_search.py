@@ -48,7 +48,7 @@ __all__ = ["PREDICTIONS", "EscapeSearchConfig", "EscapeResult", "search_escape",
 # What the planner assumes of the obstacles over its window (the committed part is always
 # checked against their real motion): "exact", the future itself (privileged);
 # "constant_velocity", each obstacle's present centre and velocity extrapolated, which is
-# what the CBF rows know at a step (and what the planning shield assumes).
+# what the CBF rows know at a step (and the planning shield's 'constant_velocity').
 PREDICTIONS = ("exact", "constant_velocity")
 # A wider sample than the shield's, and clearance above 5 cm earns nothing: the question is
 # whether any trajectory stays clear, not by how much.

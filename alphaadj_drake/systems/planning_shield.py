@@ -81,12 +81,11 @@ def _arcs(x0, commands, robot: RobotParams, knot_steps: int, dt: float) -> tuple
                                               np.cumsum(w[:, :-1] * dt, axis=1)), axis=1)
     psi_next = psi_prev + w * dt
     sin_next, cos_next = np.sin(psi_next), np.cos(psi_next)
+    sin_prev, cos_prev = np.sin(psi_prev), np.cos(psi_prev)
     turning = np.abs(w) >= 1e-9
     safe_w = np.where(turning, w, 1.0)
-    dx = np.where(turning, v / safe_w * (sin_next - np.sin(psi_prev)),
-                  v * dt * np.cos(psi_prev))
-    dy = np.where(turning, -v / safe_w * (cos_next - np.cos(psi_prev)),
-                  v * dt * np.sin(psi_prev))
+    dx = np.where(turning, v / safe_w * (sin_next - sin_prev), v * dt * cos_prev)
+    dy = np.where(turning, -v / safe_w * (cos_next - cos_prev), v * dt * sin_prev)
     xy = np.empty((n, s * knot_steps + 1, 2))
     xy[:, 0] = x0[:2]
     xy[:, 1:, 0] = float(x0[0]) + np.cumsum(dx, axis=1)
@@ -97,7 +96,8 @@ def _arcs(x0, commands, robot: RobotParams, knot_steps: int, dt: float) -> tuple
 def clearances(xy: np.ndarray, centers: np.ndarray, radii: np.ndarray,
                robot_radius: float) -> np.ndarray:
     """(N, K): the least circle clearance to any obstacle of robot centres ``xy`` (N, K, 2)
-    against obstacle centres (K, n, 2) at the same steps; +inf without obstacles."""
+    against obstacle centres (K, n, 2) at the same steps (or (1, n, 2): fixed), ``radii``
+    (n,) or one for all; +inf without obstacles."""
     least = np.full(xy.shape[:2], np.inf)
     x, y = xy[..., 0], xy[..., 1]
     for j, radius in enumerate(np.broadcast_to(radii, centers.shape[1:2])):
@@ -133,6 +133,7 @@ def window_scores(x, candidates, centers, radii, goal, robot, knot_steps: int,
                   clearance_m: float) -> np.ndarray:
     """Per candidate: CLEARANCE_WEIGHT x its least clearance capped at ``clearance_m``,
     minus its nearest approach to the goal."""
+    goal = np.asarray(goal, dtype=float).reshape(2)
     xy = drive_positions(x, candidates, robot, knot_steps)
     least = clearances(xy, centers, radii, robot.radius).min(axis=1)
     dx, dy = xy[..., 0] - goal[0], xy[..., 1] - goal[1]
