@@ -11,6 +11,11 @@ the scene with the phase drawn within +-``--phase-rad`` instead (pi: the whole c
 seeds otherwise, and prints per method the outcomes and the mean least margin of the runs
 without a collision. `--phase-rad 0.2` is the
 shipped scene.
+
+With `--escape`, each seed where the first method collided (in any environment: the geometry
+is the same) also gets the escape search of experiments/escape_search.py, with the sweepers'
+exact future and with their present velocity extrapolated, and the witnesses are counted:
+a witness shows that a base with these limits could have avoided that collision.
 """
 
 from __future__ import annotations
@@ -50,6 +55,22 @@ def phase_scenario(phase_rad: float, robot_radius: float):
     return scenario
 
 
+def collision_seeds(failed_outcomes: dict, method: str) -> list:
+    """Sorted seeds where ``method`` collided in any environment, from {(env, method):
+    {seed: outcome}}."""
+    return sorted({seed for (_, m), by_seed in failed_outcomes.items() if m == method
+                   for seed, outcome in by_seed.items() if outcome == "collision"})
+
+
+def _search(item):
+    from alphaadj_drake.experiments.escape_search import EscapeSearchConfig, search_escape
+
+    scenario, seed, prediction, robot = item
+    result = search_escape(scenario.randomized(seed), robot,
+                           EscapeSearchConfig(prediction=prediction))
+    return result.witness
+
+
 def _names(text: str, known, flag: str, parser) -> list:
     names = [n for n in text.split(",") if n]
     if not names or any(n not in known for n in names) or len(set(names)) != len(names):
@@ -72,6 +93,8 @@ def main(argv=None) -> int:
                         help="each sweeper's phase is drawn within +- this (0 to pi)")
     parser.add_argument("--params", default=None, metavar="FILE",
                         help="YAML overrides of AlphaAdjParams, as for alphaadj run")
+    parser.add_argument("--escape", action="store_true",
+                        help="search for an escape on each seed where the first method collided")
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.jobs < 1:
@@ -90,13 +113,13 @@ def main(argv=None) -> int:
              for seed in range(args.seeds)]
     outcomes = defaultdict(lambda: dict.fromkeys(OUTCOMES, 0))
     margins = defaultdict(list)
-    failed = defaultdict(list)
+    failed = defaultdict(dict)
     for item, result, error in map_unordered(_run, items, jobs=args.jobs):
         key = (item[1], item[2])
         outcome = "error" if error is not None else result[0]
         outcomes[key][outcome] += 1
         if outcome != "goal":
-            failed[key].append(item[3])
+            failed[key][item[3]] = outcome
         if outcome in ("goal", "timeout") and result[1] is not None:
             margins[key].append(result[1])
     print(f"`dynamic` with each sweeper's phase within +-{args.phase_rad:g} rad, {args.seeds} "
@@ -111,6 +134,18 @@ def main(argv=None) -> int:
             mean = f"{statistics.mean(vals):.3f}" if vals else "--"
             print(f"| {env} | {method} | {' / '.join(str(o[k]) for k in OUTCOMES)} | {mean} | "
                   f"{sorted(failed[(env, method)]) or '--'} |")
+    if args.escape:
+        seeds = collision_seeds(failed, methods[0])
+        searches = [(scenario, seed, prediction, params.robot) for seed in seeds
+                    for prediction in ("exact", "constant_velocity")]
+        found = defaultdict(list)
+        for item, witness, error in map_unordered(_search, searches, jobs=args.jobs):
+            found[item[2]].append("error" if error is not None else witness)
+        print(f"\nescape search on the {len(seeds)} seeds where {methods[0]} collided "
+              f"({seeds or '--'}): witness found with the exact future "
+              f"{found['exact'].count(True)}, with constant velocity "
+              f"{found['constant_velocity'].count(True)}; errors "
+              f"{sum(v.count('error') for v in found.values())}")
     return 0
 
 

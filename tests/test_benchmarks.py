@@ -182,3 +182,12 @@ def test_bench_shield_prints_a_row_per_obstacle_group(capsys):
             or ln.startswith("| 6-10 ") or ln.startswith("| 11+ ")]
     assert rows and all(ln.rstrip().endswith(("| met |", "| missed |")) for ln in rows)
     assert sum(int(ln.split("|")[2]) for ln in rows) == 2   # each layout in one group
+
+
+def test_dynamic_phase_searches_each_collision_seed_once():
+    bench = _import_benchmark("dynamic_phase")
+    failed = {("toy", "alphaadj"): {4: "collision", 9: "timeout", 7: "collision"},
+              ("warehouse", "alphaadj"): {4: "collision", 5: "collision"},
+              ("toy", "cap_only"): {2: "collision"}}
+    assert bench.collision_seeds(failed, "alphaadj") == [4, 5, 7]
+    assert bench.collision_seeds(failed, "fixed_min") == []

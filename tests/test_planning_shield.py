@@ -15,11 +15,14 @@ from alphaadj_drake.params import CONTROL_DT, AlphaAdjParams, RobotParams, Shiel
 from alphaadj_drake.scenarios.schema import Linear, Obstacle, Scenario
 from alphaadj_drake.systems.cbf_qp_controller import QpStatus
 from alphaadj_drake.systems.planning_shield import (
+    CLEARANCE_WEIGHT,
     PlanningShield,
     best_plan,
     clearances,
     drive,
     extrapolated_centers,
+    primitives,
+    window_scores,
 )
 
 ROBOT = RobotParams()
@@ -268,3 +271,215 @@ def test_a_velocity_jump_is_not_read_as_an_acceleration():
 def test_a_window_that_is_not_whole_knots_is_refused():
     with pytest.raises(ValueError, match="shield.window_s"):
         dc.replace(QUICK, window_s=0.1, replan_s=0.25).validate()
+
+
+# ---- written against the mutants of systems/planning_shield.py (tools/mutation.py) --------
+def test_a_command_held_beyond_the_limits_settles_at_them():
+    m, knots = 15, 40                               # 10 s: long enough to reach every limit
+    for sign in (1.0, -1.0):
+        commands = np.full((1, knots, 2), sign * 5.0)
+        states = drive(np.zeros(5), commands, ROBOT, m)
+        assert states[0, -1, 3] == pytest.approx(sign * ROBOT.v_max)
+        assert states[0, -1, 4] == pytest.approx(sign * ROBOT.omega_max)
+
+
+def test_the_primitives_cover_stop_straight_turns_and_spins_at_the_limits():
+    v, w = ROBOT.v_max, ROBOT.omega_max
+    prims = primitives(ROBOT, knots=3)
+    assert prims.shape[1:] == (3, 2)
+    assert np.all(prims == prims[:, :1])            # one command held over the window
+    pairs = {tuple(p) for p in prims[:, 0]}
+    assert len(pairs) == len(prims)                 # no primitive twice
+    expected = {(0, 0), (v, 0), (-v, 0), (0, w), (0, -w)}
+    expected |= {(a, b) for a in (v, -v, v / 2, -v / 2) for b in (w, -w)}
+    assert pairs == expected
+
+
+def test_without_a_hold_time_an_acceleration_changes_nothing():
+    c, v, a = np.array([[1.0, 2.0]]), np.array([[0.3, -0.1]]), np.array([[1.0, 1.0]])
+    np.testing.assert_array_equal(extrapolated_centers(c, v, 30, accelerations=a),
+                                  extrapolated_centers(c, v, 30))
+
+
+def test_the_window_score_is_progress_toward_an_off_axis_goal():
+    m = 15
+    goal = np.array([1.0, 2.0])
+    toward, away = [0.5, 0.0], [-0.5, 0.0]
+    # Heading +y (psi = pi / 2): forward drives toward the goal's y, reverse away from it.
+    x = np.array([1.0, 0.0, math.pi / 2, 0.0, 0.0])
+    candidates = np.array([[toward] * 4, [away] * 4])
+    scores = window_scores(x, candidates, np.zeros((4 * m + 1, 0, 2)), np.zeros(0), goal,
+                           ROBOT, m, 0.15)
+    xy = drive(x, candidates, ROBOT, m)[..., :2]
+    nearest = np.linalg.norm(xy - goal, axis=-1).min(axis=1)
+    np.testing.assert_allclose(scores, CLEARANCE_WEIGHT * 0.15 - nearest)
+    assert scores[0] > scores[1]
+
+
+def test_the_best_plan_scores_no_worse_than_any_primitive_or_its_warm_start():
+    knots, m = 12, 15
+    centers = extrapolated_centers(MOVER[None, :2], MOVER[None, 2:], knots * m)
+    goal = np.array([6.0, 0.0])
+    for seed in range(4):
+        warm = np.random.default_rng(seed).uniform(-0.5, 0.5, (knots, 2))
+        plan = best_plan(np.zeros(5), warm, centers, np.array([0.3]), goal, ROBOT,
+                         np.random.default_rng(seed), knot_steps=m, samples=16,
+                         iterations=3, elites=4, clearance_m=0.15)
+        scores = window_scores(np.zeros(5), np.concatenate((plan[None], warm[None],
+                                                            primitives(ROBOT, knots))),
+                               centers, np.array([0.3]), goal, ROBOT, m, 0.15)
+        assert scores[0] >= scores[1:].max()
+
+
+def test_each_knot_of_a_plan_drives_for_its_knot_s():
+    shield, ctx = _shield()
+    knots = QUICK.window_knots()
+    plan = np.column_stack((np.linspace(0.1, 0.4, knots), np.linspace(-0.5, 0.5, knots)))
+    t_plan = 2.0
+    state = ctx.get_discrete_state_vector().get_value().copy()
+    state[:2 + 2 * knots] = np.concatenate(([1.0, t_plan], plan.reshape(-1)))
+    ctx.SetDiscreteState(state)
+    for k in range(knots):
+        for within in (0.0, QUICK.knot_s - CONTROL_DT):
+            ctx.SetTime(t_plan + k * QUICK.knot_s + within)
+            np.testing.assert_array_equal(out(shield, ctx, "command"), plan[k])
+    ctx.SetTime(t_plan + 10 * QUICK.window_s)          # past the window: the last knot
+    np.testing.assert_array_equal(out(shield, ctx, "command"), plan[-1])
+    assert out(shield, ctx, "shield_active").shape == (1,)
+
+
+def test_the_shield_updates_every_step_from_t_zero():
+    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, QUICK)
+    timing = shield.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert timing.period_sec() == pytest.approx(CONTROL_DT) and timing.offset_sec() == 0.0
+
+
+def test_only_the_acceleration_prediction_keeps_a_velocity_memory():
+    for prediction, memory in (("constant_velocity", 0), ("acceleration", 2 * 2 + 1)):
+        shield = PlanningShield([6.0, 0.0], [0.3, 0.2], ROBOT,
+                                dc.replace(QUICK, prediction=prediction))
+        size = shield.CreateDefaultContext().get_discrete_state_vector().size()
+        assert size == 2 + 2 * QUICK.window_knots() + memory
+
+
+def test_a_fallback_right_after_a_hand_back_plans_at_once():
+    shield, ctx = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0)
+    t_plan = ctx.get_discrete_state_vector().get_value()[1]
+    shield.GetInputPort("qp_status").FixValue(ctx, [QpStatus.SOLVED])
+    _update(shield, ctx, t_plan + QUICK.replan_s)          # handed back
+    assert out(shield, ctx, "shield_active")[0] == 0.0
+    shield.GetInputPort("qp_status").FixValue(ctx, [QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, t_plan + QUICK.replan_s + CONTROL_DT)   # the very next step
+    assert out(shield, ctx, "shield_active")[0] == 1.0
+
+
+def _recording_planner(monkeypatch):
+    """Replace best_plan by one that records its arguments and returns a ramp."""
+    import alphaadj_drake.systems.planning_shield as module
+
+    calls = []
+
+    def record(x, plan, centers, radii, goal, robot, rng, **sizes):
+        calls.append(dict(x=x, plan=plan.copy(), centers=centers, rng=rng, sizes=sizes))
+        return np.column_stack((np.arange(plan.shape[0]) * 0.01, np.zeros(plan.shape[0])))
+
+    monkeypatch.setattr(module, "best_plan", record)
+    return calls
+
+
+def test_a_replan_starts_from_the_previous_plan_shifted_by_what_it_drove(monkeypatch):
+    calls = _recording_planner(monkeypatch)
+    shield, ctx = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0)
+    np.testing.assert_array_equal(calls[0]["plan"], np.zeros((QUICK.window_knots(), 2)))
+    knots = QUICK.window_knots()
+    first = ctx.get_discrete_state_vector().get_value()[2:2 + 2 * knots].reshape(-1, 2).copy()
+    _update(shield, ctx, 1.0 + CONTROL_DT + QUICK.replan_s)
+    shift = QUICK.replan_knots()
+    np.testing.assert_array_equal(calls[1]["plan"][:-shift], first[shift:])
+    np.testing.assert_array_equal(calls[1]["plan"][-shift:], np.repeat(first[-1:], shift, 0))
+    assert calls[1]["sizes"] == dict(knot_steps=QUICK.knot_steps(), samples=QUICK.samples,
+                                     iterations=QUICK.iterations, elites=QUICK.elites,
+                                     clearance_m=QUICK.clearance_m)
+    # Each plan's draws come from a generator seeded by (seed, step).
+    step = round((1.0 + CONTROL_DT + QUICK.replan_s) / CONTROL_DT)
+    assert calls[1]["rng"].integers(1 << 30) == \
+        np.random.default_rng([0, step]).integers(1 << 30)
+
+
+def test_the_plan_sees_the_measured_acceleration(monkeypatch):
+    calls = _recording_planner(monkeypatch)
+    params = dc.replace(QUICK, prediction="acceleration")
+    shield = PlanningShield([6.0, 0.0], [0.3, 0.3], ROBOT, params)
+    # Two movers, each with a velocity the step before: 0.5 m/s^2 along +y for the first,
+    # 0.3 m/s^2 along -x for the second (both below max_accel).
+    before = [2.0, 1.0, 0.1, -0.2, 3.0, -1.0, -0.2, 0.0]
+    now = [2.0, 1.0, 0.1, -0.2 + 0.5 * CONTROL_DT, 3.0, -1.0, -0.2 - 0.3 * CONTROL_DT, 0.0]
+    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
+                       robot_state=[0, 0, 0], velocity=[0, 0], obstacle_states=before)
+    _update(shield, ctx, 0.0)
+    shield.GetInputPort("obstacle_states").FixValue(ctx, now)
+    ctx.get_mutable_discrete_state_vector().SetAtIndex(0, 0.0)   # plan afresh from the memory
+    _update(shield, ctx, CONTROL_DT)
+    c = np.array([[2.0, 1.0], [3.0, -1.0]])
+    v = np.array([[0.1, -0.2 + 0.5 * CONTROL_DT], [-0.2 - 0.3 * CONTROL_DT, 0.0]])
+    a = np.array([[0.0, 0.5], [-0.3, 0.0]])
+    steps = params.window_knots() * params.knot_steps()
+    expected = extrapolated_centers(c, v, steps + 1, accelerations=a, accel_s=1.0)[1:]
+    np.testing.assert_allclose(calls[-1]["centers"], expected, atol=1e-9)
+    # The memory holds both movers' velocities now.
+    memory = ctx.get_discrete_state_vector().get_value()[-5:]
+    np.testing.assert_allclose(memory, list(v.reshape(-1)) + [1.0])
+
+
+def test_a_jump_is_left_out_for_that_mover_only(monkeypatch):
+    calls = _recording_planner(monkeypatch)
+    params = dc.replace(QUICK, prediction="acceleration")
+    shield = PlanningShield([6.0, 0.0], [0.3, 0.3], ROBOT, params)
+    before = [2.0, 1.0, 0.0, 0.0, 3.0, -1.0, 0.0, 0.0]
+    now = [2.0, 1.0, 0.4, 0.0, 3.0, -1.0, 0.0, 0.5 * CONTROL_DT]   # 24 m/s^2, 0.5 m/s^2
+    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
+                       robot_state=[0, 0, 0], velocity=[0, 0], obstacle_states=before)
+    _update(shield, ctx, 0.0)
+    shield.GetInputPort("obstacle_states").FixValue(ctx, now)
+    ctx.get_mutable_discrete_state_vector().SetAtIndex(0, 0.0)
+    _update(shield, ctx, CONTROL_DT)
+    c, v = np.array([[2.0, 1.0], [3.0, -1.0]]), np.array([[0.4, 0.0], [0.0, 0.5 * CONTROL_DT]])
+    a = np.array([[0.0, 0.0], [0.0, 0.5]])
+    steps = params.window_knots() * params.knot_steps()
+    expected = extrapolated_centers(c, v, steps + 1, accelerations=a, accel_s=1.0)[1:]
+    np.testing.assert_allclose(calls[-1]["centers"], expected, atol=1e-9)
+
+
+def test_the_first_step_has_no_acceleration(monkeypatch):
+    calls = _recording_planner(monkeypatch)
+    params = dc.replace(QUICK, prediction="acceleration")
+    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, params)
+    # 0.01 m/s: differenced against an empty memory it would read as 0.6 m/s^2.
+    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
+                       robot_state=[0, 0, 0], velocity=[0, 0],
+                       obstacle_states=[2.0, 0.0, -0.01, 0.0])
+    _update(shield, ctx, 0.0)
+    steps = params.window_knots() * params.knot_steps()
+    expected = extrapolated_centers(np.array([[2.0, 0.0]]), np.array([[-0.01, 0.0]]),
+                                    steps + 1)[1:]
+    np.testing.assert_allclose(calls[-1]["centers"], expected, atol=1e-12)
+
+
+def test_a_negative_seed_is_refused():
+    with pytest.raises(ValueError, match="seed must be >= 0"):
+        PlanningShield([6.0, 0.0], [0.3], ROBOT, QUICK, seed=-1)
+
+
+def test_after_a_hand_back_the_next_plan_starts_from_a_stop(monkeypatch):
+    calls = _recording_planner(monkeypatch)
+    shield, ctx = _shield(qp_status=[QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0)
+    shield.GetInputPort("qp_status").FixValue(ctx, [QpStatus.SOLVED])
+    _update(shield, ctx, 1.0 + CONTROL_DT + QUICK.replan_s)      # handed back
+    assert out(shield, ctx, "shield_active")[0] == 0.0
+    shield.GetInputPort("qp_status").FixValue(ctx, [QpStatus.FALLBACK_ESCAPE])
+    _update(shield, ctx, 1.0 + 2 * CONTROL_DT + QUICK.replan_s)
+    assert len(calls) == 2   # the old plan is still in the state, but not its warm start
+    np.testing.assert_array_equal(calls[1]["plan"], np.zeros((QUICK.window_knots(), 2)))

@@ -67,9 +67,12 @@ MODULES: dict[str, tuple[str, ...]] = {
     "systems/navigation_monitor.py": ("tests/test_systems.py",),
     "systems/risk_memory.py": ("tests/test_risk_memory.py",),
     "systems/planning_shield.py": (
-        "tests/test_planning_shield.py", "tests/test_escape_search.py",
-        # a node-id prefix: the benchmark's tests import benchmarks/, which is not copied
-        "--deselect=tests/test_escape_search.py::test_the_benchmark_"),
+        "tests/test_planning_shield.py", "tests/test_escape_search.py") + tuple(
+        f"--deselect=tests/test_escape_search.py::test_the_benchmark_{t}" for t in (
+            # they import benchmarks/, which is not copied
+            "searches_the_collisions_of_the_main_method", "counts_witnesses_per_group",
+            "refuses_bad_leads", "reads_the_runs_params_and_defaults_a_missing_section",
+            "marks_each_lead_and_flags_a_rerun_that_differs")),
     "systems/scene_pose_source.py": ("tests/test_scene.py",),
     "systems/egocentric_camera.py": ("tests/test_camera.py",),
     "models/server.py": tuple(f"tests/test_server.py::{t}" for t in (  # the validation ones
