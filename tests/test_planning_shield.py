@@ -483,3 +483,24 @@ def test_after_a_hand_back_the_next_plan_starts_from_a_stop(monkeypatch):
     _update(shield, ctx, 1.0 + 2 * CONTROL_DT + QUICK.replan_s)
     assert len(calls) == 2   # the old plan is still in the state, but not its warm start
     np.testing.assert_array_equal(calls[1]["plan"], np.zeros((QUICK.window_knots(), 2)))
+
+
+def test_the_best_plan_is_the_best_scored_of_all_iterations(monkeypatch):
+    # Scripted scores: iteration 0's best scores 10 and its runner-up 5; iteration 1's best
+    # scores 7. The plan kept must be iteration 0's best, whose score is not beaten.
+    import alphaadj_drake.systems.planning_shield as module
+
+    seen = []
+
+    def scripted(x, candidates, *args):
+        seen.append(candidates.copy())
+        scores = np.zeros(len(candidates))
+        scores[:2] = (10.0, 5.0) if len(seen) == 1 else (7.0, 1.0)
+        return scores
+
+    monkeypatch.setattr(module, "window_scores", scripted)
+    plan = best_plan(np.zeros(5), np.zeros((4, 2)), np.zeros((61, 0, 2)), np.zeros(0),
+                     np.array([6.0, 0.0]), ROBOT, np.random.default_rng(0), knot_steps=15,
+                     samples=8, iterations=2, elites=2, clearance_m=0.15)
+    np.testing.assert_array_equal(plan, seen[0][0])
+    assert not np.array_equal(plan, seen[1][0])
