@@ -82,7 +82,6 @@ def _names(text: str, known, flag: str, parser) -> list:
 def main(argv=None) -> int:
     from alphaadj_drake.cli.common import load_params
     from alphaadj_drake.experiments.pool import map_unordered
-    from alphaadj_drake.params import AlphaAdjParams
     from alphaadj_drake.scenarios.schema import ENVIRONMENTS
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -104,10 +103,9 @@ def main(argv=None) -> int:
     envs = _names(args.envs, ENVIRONMENTS, "--envs", parser)
     methods = _names(args.methods, METHODS, "--methods", parser)
     try:
-        params = load_params(args.params) if args.params else AlphaAdjParams()
+        params = load_params(args.params)
     except (OSError, ValueError) as e:
         parser.error(str(e))
-    params = params.validate()
     scenario = phase_scenario(args.phase_rad, params.robot.radius)
     items = [(scenario, env, method, seed, params) for env in envs for method in methods
              for seed in range(args.seeds)]

@@ -408,63 +408,61 @@ def test_a_replan_starts_from_the_previous_plan_shifted_by_what_it_drove(monkeyp
         np.random.default_rng([0, step]).integers(1 << 30)
 
 
-def test_the_plan_sees_the_measured_acceleration(monkeypatch):
+ACCELERATING = dc.replace(QUICK, prediction="acceleration")
+
+
+def _centers_the_plan_sees(monkeypatch, *obstacle_states):
+    """The obstacle centres the acceleration shield gives its planner when, having seen
+    ``obstacle_states`` one step apart, it plans afresh at the last of them; and its context."""
     calls = _recording_planner(monkeypatch)
-    params = dc.replace(QUICK, prediction="acceleration")
-    shield = PlanningShield([6.0, 0.0], [0.3, 0.3], ROBOT, params)
+    radii = [0.3] * (len(obstacle_states[0]) // 4)
+    shield = PlanningShield([6.0, 0.0], radii, ROBOT, ACCELERATING)
+    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
+                       robot_state=[0, 0, 0], velocity=[0, 0],
+                       obstacle_states=obstacle_states[0])
+    for k, states in enumerate(obstacle_states):
+        shield.GetInputPort("obstacle_states").FixValue(ctx, states)
+        ctx.get_mutable_discrete_state_vector().SetAtIndex(0, 0.0)   # plan afresh
+        _update(shield, ctx, k * CONTROL_DT)
+    return calls[-1]["centers"], ctx
+
+
+def _extrapolated(centers, velocities, accelerations=None):
+    """What the planner should see: the window's centres, one step on."""
+    steps = ACCELERATING.window_knots() * ACCELERATING.knot_steps()
+    return extrapolated_centers(
+        np.array(centers), np.array(velocities), steps + 1,
+        accelerations=None if accelerations is None else np.array(accelerations),
+        accel_s=ACCELERATING.accel_s)[1:]
+
+
+def test_the_plan_sees_the_measured_acceleration(monkeypatch):
     # Two movers, each with a velocity the step before: 0.5 m/s^2 along +y for the first,
     # 0.3 m/s^2 along -x for the second (both below max_accel).
     before = [2.0, 1.0, 0.1, -0.2, 3.0, -1.0, -0.2, 0.0]
     now = [2.0, 1.0, 0.1, -0.2 + 0.5 * CONTROL_DT, 3.0, -1.0, -0.2 - 0.3 * CONTROL_DT, 0.0]
-    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
-                       robot_state=[0, 0, 0], velocity=[0, 0], obstacle_states=before)
-    _update(shield, ctx, 0.0)
-    shield.GetInputPort("obstacle_states").FixValue(ctx, now)
-    ctx.get_mutable_discrete_state_vector().SetAtIndex(0, 0.0)   # plan afresh from the memory
-    _update(shield, ctx, CONTROL_DT)
-    c = np.array([[2.0, 1.0], [3.0, -1.0]])
-    v = np.array([[0.1, -0.2 + 0.5 * CONTROL_DT], [-0.2 - 0.3 * CONTROL_DT, 0.0]])
-    a = np.array([[0.0, 0.5], [-0.3, 0.0]])
-    steps = params.window_knots() * params.knot_steps()
-    expected = extrapolated_centers(c, v, steps + 1, accelerations=a, accel_s=1.0)[1:]
-    np.testing.assert_allclose(calls[-1]["centers"], expected, atol=1e-9)
+    seen, ctx = _centers_the_plan_sees(monkeypatch, before, now)
+    v = [[0.1, -0.2 + 0.5 * CONTROL_DT], [-0.2 - 0.3 * CONTROL_DT, 0.0]]
+    expected = _extrapolated([[2.0, 1.0], [3.0, -1.0]], v, [[0.0, 0.5], [-0.3, 0.0]])
+    np.testing.assert_allclose(seen, expected, atol=1e-9)
     # The memory holds both movers' velocities now.
     memory = ctx.get_discrete_state_vector().get_value()[-5:]
-    np.testing.assert_allclose(memory, list(v.reshape(-1)) + [1.0])
+    np.testing.assert_allclose(memory, list(np.reshape(v, -1)) + [1.0])
 
 
 def test_a_jump_is_left_out_for_that_mover_only(monkeypatch):
-    calls = _recording_planner(monkeypatch)
-    params = dc.replace(QUICK, prediction="acceleration")
-    shield = PlanningShield([6.0, 0.0], [0.3, 0.3], ROBOT, params)
     before = [2.0, 1.0, 0.0, 0.0, 3.0, -1.0, 0.0, 0.0]
     now = [2.0, 1.0, 0.4, 0.0, 3.0, -1.0, 0.0, 0.5 * CONTROL_DT]   # 24 m/s^2, 0.5 m/s^2
-    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
-                       robot_state=[0, 0, 0], velocity=[0, 0], obstacle_states=before)
-    _update(shield, ctx, 0.0)
-    shield.GetInputPort("obstacle_states").FixValue(ctx, now)
-    ctx.get_mutable_discrete_state_vector().SetAtIndex(0, 0.0)
-    _update(shield, ctx, CONTROL_DT)
-    c, v = np.array([[2.0, 1.0], [3.0, -1.0]]), np.array([[0.4, 0.0], [0.0, 0.5 * CONTROL_DT]])
-    a = np.array([[0.0, 0.0], [0.0, 0.5]])
-    steps = params.window_knots() * params.knot_steps()
-    expected = extrapolated_centers(c, v, steps + 1, accelerations=a, accel_s=1.0)[1:]
-    np.testing.assert_allclose(calls[-1]["centers"], expected, atol=1e-9)
+    seen, _ = _centers_the_plan_sees(monkeypatch, before, now)
+    expected = _extrapolated([[2.0, 1.0], [3.0, -1.0]], [[0.4, 0.0], [0.0, 0.5 * CONTROL_DT]],
+                             [[0.0, 0.0], [0.0, 0.5]])
+    np.testing.assert_allclose(seen, expected, atol=1e-9)
 
 
 def test_the_first_step_has_no_acceleration(monkeypatch):
-    calls = _recording_planner(monkeypatch)
-    params = dc.replace(QUICK, prediction="acceleration")
-    shield = PlanningShield([6.0, 0.0], [0.3], ROBOT, params)
     # 0.01 m/s: differenced against an empty memory it would read as 0.6 m/s^2.
-    ctx = context_with(shield, command=[0.0, 0.0], qp_status=[QpStatus.FALLBACK_ESCAPE],
-                       robot_state=[0, 0, 0], velocity=[0, 0],
-                       obstacle_states=[2.0, 0.0, -0.01, 0.0])
-    _update(shield, ctx, 0.0)
-    steps = params.window_knots() * params.knot_steps()
-    expected = extrapolated_centers(np.array([[2.0, 0.0]]), np.array([[-0.01, 0.0]]),
-                                    steps + 1)[1:]
-    np.testing.assert_allclose(calls[-1]["centers"], expected, atol=1e-12)
+    seen, _ = _centers_the_plan_sees(monkeypatch, [2.0, 0.0, -0.01, 0.0])
+    np.testing.assert_allclose(seen, _extrapolated([[2.0, 0.0]], [[-0.01, 0.0]]), atol=1e-12)
 
 
 def test_a_negative_seed_is_refused():

@@ -35,11 +35,13 @@ import numpy as np
 
 from alphaadj_drake.params import CONTROL_DT, PlannerParams, RobotParams
 from alphaadj_drake.scenarios.schema import ObstacleMotion, Scenario
+from alphaadj_drake.systems.navigation_monitor import Outcome, classify_step
 from alphaadj_drake.systems.planning_shield import (
     best_plan,
     clearances,
     drive,
     extrapolated_centers,
+    shifted,
 )
 
 __all__ = ["PREDICTIONS", "EscapeSearchConfig", "EscapeResult", "search_escape",
@@ -134,13 +136,14 @@ def search_escape(scenario: Scenario, robot: RobotParams = RobotParams(),
             commands.append(best[k // m])
             gap = clearances(row[None, None, :2], motion.states(step * CONTROL_DT)[0][None],
                              motion.radii, robot.radius)[0, 0]
-            if gap < 0.0 or np.linalg.norm(row[:2] - goal) <= scenario.goal_tolerance \
-                    or step >= budget:
+            outcome = classify_step(row[0], row[1], gap, step, goal, scenario.goal_tolerance,
+                                    budget)
+            if outcome != Outcome.RUNNING:
                 break
         x = states[-1]
-        if gap < 0.0 or np.linalg.norm(x[:2] - goal) <= scenario.goal_tolerance:
+        if outcome != Outcome.RUNNING:
             break
-        plan = np.concatenate((best[commit:], np.repeat(best[-1:], commit, axis=0)))
+        plan = shifted(best, commit)
     return _result(np.array(states), np.array(commands).reshape(-1, 2), motion, robot,
                    scenario, goal, int(start_step))
 

@@ -141,6 +141,12 @@ def window_scores(x, candidates, centers, radii, goal, robot, knot_steps: int,
     return CLEARANCE_WEIGHT * np.minimum(least, clearance_m) - to_goal
 
 
+def shifted(plan: np.ndarray, knots: int) -> np.ndarray:
+    """``plan`` (K, 2) once ``knots`` of its knots have driven: the rest, then its last knot
+    held, as the next plan's warm start."""
+    return np.concatenate((plan[knots:], np.repeat(plan[-1:], knots, axis=0)))
+
+
 def best_plan(x, plan, centers, radii, goal, robot: RobotParams, rng, *, knot_steps: int,
               samples: int, iterations: int, elites: int, clearance_m: float) -> np.ndarray:
     """Cross-entropy iterations from ``plan`` (knots, 2), e.g. the previous one shifted, with
@@ -284,10 +290,8 @@ class PlanningShield(LeafSystem):
         x_next = step_differential_drive(x, self._applied(context, s), self._robot)
         horizon = self._knots * self._knot_steps
         predicted = self._predicted(centers, velocities, accelerations, horizon + 1)[1:]
-        previous = (s[2:self._plan_end].reshape(self._knots, 2) if s[0] > 0.5
-                    else np.zeros((self._knots, 2)))
-        commit = self._p.replan_knots() if s[0] > 0.5 else 0
-        warm = np.concatenate((previous[commit:], np.repeat(previous[-1:], commit, axis=0)))
+        warm = (shifted(s[2:self._plan_end].reshape(self._knots, 2), self._p.replan_knots())
+                if s[0] > 0.5 else np.zeros((self._knots, 2)))
         rng = np.random.default_rng([self._seed, int(round(t / CONTROL_DT))])
         plan = best_plan(x_next, warm, predicted, self._radii, self._goal, self._robot, rng,
                          knot_steps=self._knot_steps, samples=self._p.samples,
