@@ -85,6 +85,7 @@ class NominalParams:
 
 
 UNICYCLE_MODES = ("heading", "reversible", "lookahead", "executable", "heading_safe")
+BRAKE_BOUNDS = ("off", "escape", "always")
 
 
 @dc.dataclass
@@ -113,6 +114,11 @@ class UnicycleParams:
     # 12: on the 1000 Monte-Carlo layouts 1 collision without a faster mover against 5
     # (README, Results).
     yield_straight: bool = True
+    # 'executable': keep the base's own speed toward each obstacle within what braking at
+    # robot.accel_max stops in its gap (passive safety; CbfQpController's brake_bound): 'off',
+    # 'escape' (the relaxed fallback's box only; the default since session 17: on the 1000
+    # Monte-Carlo layouts 0 robot_moving_in against 4, README) or 'always' (both programs).
+    brake_bound: str = "escape"
 
     def validate(self) -> None:
         if self.mode not in UNICYCLE_MODES:
@@ -124,6 +130,9 @@ class UnicycleParams:
         if not isinstance(self.yield_straight, bool):
             raise ValueError("unicycle.yield_straight must be true or false, got "
                              f"{self.yield_straight!r}")
+        if self.brake_bound not in BRAKE_BOUNDS:
+            raise ValueError(f"unicycle.brake_bound must be one of {', '.join(BRAKE_BOUNDS)}, "
+                             f"got {self.brake_bound!r}")
 
 
 SHIELD_MODES = ("off", "sampling")

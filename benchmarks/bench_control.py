@@ -40,9 +40,9 @@ def rollout_qp_states(scenario_name: str = "cluttered"):
     from alphaadj_drake.params import AlphaAdjParams
     states, solve = [], cbf.solve_cbf_qp
 
-    def recording(qp, p, u_nom, c, v, r, a, box=None, slack_weights=None):
+    def recording(qp, p, u_nom, c, v, r, a, box=None, slack_weights=None, escape_box=None):
         states.append(tuple(np.array(x, float) for x in (p, u_nom, c, v, r)) + (float(a),))
-        return solve(qp, p, u_nom, c, v, r, a, box, slack_weights)
+        return solve(qp, p, u_nom, c, v, r, a, box, slack_weights, escape_box)
     cbf.solve_cbf_qp = recording
     try:
         params = AlphaAdjParams()

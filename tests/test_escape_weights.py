@@ -206,9 +206,10 @@ def test_the_controller_weighs_by_the_clearance_of_the_base_not_of_the_look_ahea
     import alphaadj_drake.systems.cbf_qp_controller as cbf
     seen = []
 
-    def recording(qp, p, u_nom, c, v, radii, alpha, box=None, slack_weights=None):
+    def recording(qp, p, u_nom, c, v, radii, alpha, box=None, slack_weights=None,
+                  escape_box=None):
         seen.append(slack_weights)
-        return solve_cbf_qp(qp, p, u_nom, c, v, radii, alpha, box, slack_weights)
+        return solve_cbf_qp(qp, p, u_nom, c, v, radii, alpha, box, slack_weights, escape_box)
     monkeypatch.setattr(cbf, "solve_cbf_qp", recording)
     params = AlphaAdjParams()
     params.cbf.padding = 0.3          # the reference follows it (0.15 by default)

@@ -361,7 +361,12 @@ def _check_raw(schema, raw, path: str, filename: str) -> None:
     elif schema in _SCALARS:
         ok = isinstance(raw, _SCALARS[schema]) and not (schema is not bool and isinstance(raw, bool))
         if not ok:
-            raise ValueError(f"{filename}: {path} must be of type {schema.__name__}, got {raw!r}")
+            hint = ""
+            if schema is str and isinstance(raw, bool):
+                hint = (" (YAML reads off, on, yes and no as booleans: quote the word, e.g. "
+                        f"{path.rsplit('.', 1)[-1]}: \"{'on' if raw else 'off'}\")")
+            raise ValueError(f"{filename}: {path} must be of type {schema.__name__}, got "
+                             f"{raw!r}{hint}")
 
 
 class _TagLoader(yaml.SafeLoader):

@@ -55,7 +55,7 @@ from pydrake.solvers import (
 )
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from alphaadj_drake.params import CONTROL_DT
+from alphaadj_drake.params import BRAKE_BOUNDS, CONTROL_DT
 from alphaadj_drake.systems.obstacle_source import (
     OBSTACLE_STATE_SIZE,
     per_obstacle,
@@ -128,6 +128,63 @@ def wheel_box(velocity, limits: WheelLimits, lookahead: float):
     lo = np.array([max(-limits.v_max, v - dv), lookahead * max(-limits.omega_max, w - dw)])
     hi = np.array([min(limits.v_max, v + dv), lookahead * min(limits.omega_max, w + dw)])
     return lo, hi
+
+
+def braking_speed_bounds(p, psi, centers, velocities, radii, accel: float,
+                         dt: float = CONTROL_DT, turn: float = 0.0):
+    """Bounds (lo, hi) on the forward speed v for which the base's disc, driven at
+    v [cos psi, sin psi] for one step of ``dt`` and then braked at ``accel``, is at rest before
+    it touches any obstacle's disc (``radii``: robot plus obstacle radius). Passive safety:
+    whatever else fails, the base is not moving when something touches it.
+
+    Along a heading at angle theta to an obstacle's direction the centre distance falls by at
+    most k s over s metres, k = cos theta. While the base stops the heading may turn by up to
+    ``turn`` rad toward the obstacle, so k = cos(max(0, theta - turn)). An obstacle that
+    closes at w m/s (its velocity toward the base; a receding one counts 0) covers w t while
+    the base stops in t = v / a + dt. With gap g, the base is at rest in time while
+    k v^2 / (2 a) + (k dt + w / a) v + w dt <= g, the bound on v ahead; the mirror bound
+    behind. Where w dt alone exceeds g the bound is 0: not moving toward it is all the base
+    can do."""
+    px, py = float(p[0]), float(p[1])
+    c, s = math.cos(psi), math.sin(psi)
+    centers = np.asarray(centers, float).reshape(-1, 2)
+    lo, hi = -math.inf, math.inf
+    for (cx, cy), (vx, vy), r in zip(centers.tolist(),
+                                     np.asarray(velocities, float).reshape(-1, 2).tolist(),
+                                     per_obstacle(radii, len(centers)), strict=True):
+        dx, dy = cx - px, cy - py
+        d = math.hypot(dx, dy)
+        if d <= 0.0:
+            return 0.0, 0.0
+        theta = math.acos(max(-1.0, min(1.0, (dx * c + dy * s) / d)))
+        w = max(0.0, -(vx * dx + vy * dy) / d)
+        gap = d - float(r)
+        for forward, angle in ((True, theta), (False, math.pi - theta)):
+            k = math.cos(max(0.0, angle - turn))
+            if k <= 1e-9:
+                continue
+            qa, qb, qc = k / (2.0 * accel), k * dt + w / accel, w * dt - gap
+            bound = 0.0 if qc >= 0.0 else (-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+            if forward:
+                hi = min(hi, bound)
+            else:
+                lo = max(lo, -bound)
+    return lo, hi
+
+
+def brake_box(box, v_lo: float, v_hi: float):
+    """``box`` (R^T, lo, hi) with its forward row [lo[0], hi[0]] cut to [v_lo, v_hi]; where the
+    cut leaves nothing the one step reaches, the reachable speed nearest to the cut (the
+    hardest braking), and where the bounds conflict, the reachable speed nearest to 0."""
+    Rt, lo, hi = box
+    r_lo, r_hi = float(lo[0]), float(hi[0])
+    if v_lo > v_hi:
+        v_lo = v_hi = 0.0
+    a = min(r_hi, max(r_lo, v_lo))
+    b = min(r_hi, max(r_lo, v_hi))
+    lo, hi = np.array(lo, float), np.array(hi, float)
+    lo[0], hi[0] = a, b
+    return Rt, lo, hi
 
 
 def barrier_rows(p, centers, velocities, radii_sum, alpha) -> list[tuple[float, float, float]]:
@@ -469,7 +526,7 @@ def _brake(box):
 
 
 def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box=None,
-                 slack_weights=None):
+                 slack_weights=None, escape_box=None):
     """The safe velocity and its status; never NaN.
 
     Each row is scaled to a unit normal (the same constraint in m/s): unscaled
@@ -479,10 +536,13 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     ``box`` is (R(psi)^T, lo, hi) for a CbfQp with a wheel box (see wheel_box), else None.
     ``slack_weights`` weigh each row's slack in the relaxed fallback (escape_slack_weights):
     an array, or a function that returns one, called only when the fallback runs.
+    ``escape_box`` replaces ``box`` in the relaxed fallback and its brake (default: ``box``).
     """
     u_nom = np.asarray(u_nom, float)
     ux, uy = float(u_nom[0]), float(u_nom[1])
     qp.last_solver = QpSolver.NONE
+    if escape_box is None:
+        escape_box = box
     extra = ux + uy + alpha
     if box is not None:
         (r00, r01, r10, r11), (lo0, lo1), (hi0, hi1) = _box_floats(box)
@@ -510,7 +570,7 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
         norm = math.hypot(ax, ay)
         if norm < 1e-9:
             if b_j > 0.0:
-                return _brake(box), QpStatus.FALLBACK_BRAKE  # zero distance: no direction helps
+                return _brake(escape_box), QpStatus.FALLBACK_BRAKE  # zero distance: no help
             scaled.append((ax, ay, b_j))
         else:
             scale = 1.0 / norm
@@ -522,9 +582,9 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     u, status = qp.solve(u_nom, A, b, box)
     if u is None:
         weights = slack_weights() if callable(slack_weights) else slack_weights
-        u, status = qp.solve_relaxed(u_nom, A, b, box, weights)
+        u, status = qp.solve_relaxed(u_nom, A, b, escape_box, weights)
     if u is None:
-        u = _brake(box)
+        u = _brake(escape_box)
     return u, status
 
 
@@ -545,6 +605,7 @@ class CbfProgram:
     heading: float
     state: np.ndarray
     v_max: float
+    escape_box: tuple | None = None   # the relaxed fallback's box, where it differs from box
 
 
 class CbfQpController(LeafSystem):
@@ -575,7 +636,8 @@ class CbfQpController(LeafSystem):
                  *, lookahead: float = 0.0, use_obstacle_velocity: bool = True,
                  wheel_limits: WheelLimits | None = None,
                  speed_limits: WheelLimits | None = None, safe_margin: float = 0.0,
-                 escape_reference: float = ESCAPE_CLEARANCE_REF, yield_straight: bool = False):
+                 escape_reference: float = ESCAPE_CLEARANCE_REF, yield_straight: bool = False,
+                 brake_bound: str = "off"):
         super().__init__()
         radii = np.asarray(obstacle_radii, float)
         self._radii_sum = radii + robot_radius + padding + lookahead
@@ -598,6 +660,13 @@ class CbfQpController(LeafSystem):
             raise ValueError("CbfQpController: yield_straight needs wheel_limits (the "
                              "executable mode), where u maps to (v, omega) exactly")
         self._yield_straight = bool(yield_straight)
+        if brake_bound not in BRAKE_BOUNDS:
+            raise ValueError(f"CbfQpController: brake_bound must be one of "
+                             f"{', '.join(BRAKE_BOUNDS)}, got {brake_bound!r}")
+        if brake_bound != "off" and self._limits is None:
+            raise ValueError("CbfQpController: brake_bound needs wheel_limits (the "
+                             "executable mode), where the box holds the base's speed")
+        self._brake_bound = brake_bound
         # The executable box lies inside this cone: the programs leave the cone out.
         self._qp = CbfQp(len(radii), cone, wheel_box=self._limits is not None,
                          lorentz_cone=self._limits is None)
@@ -654,7 +723,8 @@ class CbfQpController(LeafSystem):
                    safe_margin=params.unicycle.safe_margin if speed_limits is not None else 0.0,
                    # padding 0 leaves no zone of priority: every slack then weighs W
                    escape_reference=max(params.cbf.padding, ESCAPE_CLEARANCE_FLOOR),
-                   yield_straight=params.unicycle.yield_straight and limits is not None)
+                   yield_straight=params.unicycle.yield_straight and limits is not None,
+                   brake_bound=params.unicycle.brake_bound if limits is not None else "off")
 
     def _obstacles_seen(self, context):
         """The obstacles' centres and the velocities the barrier uses (zero if it ignores them)."""
@@ -668,7 +738,7 @@ class CbfQpController(LeafSystem):
         x = self._state.Eval(context)
         centers, velocities = self._obstacles_seen(context)
         p = np.asarray(x[:2], float)
-        psi, box = float(x[2]), None
+        psi, box, escape_box = float(x[2]), None, None
         if self._lookahead > 0.0:
             # math.cos raises on inf; NaN makes solve_cbf_qp say BAD_INPUT
             c, s = (math.cos(psi), math.sin(psi)) if math.isfinite(psi) else (math.nan, math.nan)
@@ -676,25 +746,39 @@ class CbfQpController(LeafSystem):
             if self._limits is not None:
                 lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
                 box = (np.array([[c, s], [-s, c]]), lo, hi)
+                if self._brake_bound != "off" and math.isfinite(psi):
+                    escape_box = brake_box(box, *braking_speed_bounds(
+                        x[:2], psi, centers, velocities, self._radii_body,
+                        self._limits.accel_max, self._limits.dt, self._brake_turn(box)))
+                    if self._brake_bound == "always":
+                        box, escape_box = escape_box, None
         return CbfProgram(p, np.asarray(self._u_nom.Eval(context), float), centers, velocities,
                           self._radii_sum, float(self._alpha.Eval(context)[0]), box, psi,
-                          np.asarray(x, float), self._qp.v_max)
+                          np.asarray(x, float), self._qp.v_max, escape_box)
 
     def _calc_solution(self, context, value):
         prog = self.program(context)
         p, u_nom, centers, velocities, alpha, box = (prog.p, prog.u_nom, prog.centers,
                                                      prog.velocities, prog.alpha, prog.box)
+        escape_box = prog.escape_box
         # Called only by the fallback, at most once per step (the re-solve below reuses it).
         weights = functools.cache(lambda: self._escape_weights(prog.state, centers))
         u, status = solve_cbf_qp(self._qp, p, u_nom, centers, velocities, self._radii_sum,
-                                 alpha, box, weights)
+                                 alpha, box, weights, escape_box)
         if self._yield_straight and box is not None and _forward_part(box, u) < 0.0 \
                 and closing_on(p, centers, velocities, self._radii_sum):
             u2, status2 = solve_cbf_qp(self._qp, p, along_heading(u_nom, prog.heading), centers,
-                                       velocities, self._radii_sum, alpha, box, weights)
+                                       velocities, self._radii_sum, alpha, box, weights,
+                                       escape_box)
             if status2 == QpStatus.SOLVED or status2 == status:
                 u, status = u2, status2
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
+
+    def _brake_turn(self, box) -> float:
+        """The most the heading turns while the base stops from any speed the box reaches."""
+        lim = self._limits
+        speed = max(abs(float(box[1][0])), abs(float(box[2][0])))
+        return lim.omega_max * (speed / lim.accel_max + lim.dt)
 
     def _escape_weights(self, x, centers) -> np.ndarray:
         """escape_slack_weights from the base's own clearances (its centre, not p_l)."""
