@@ -13,6 +13,7 @@ from alphaadj_drake.systems.cbf_qp_controller import (
     WheelLimits,
     brake_box,
     braking_speed_bounds,
+    turn_reach,
 )
 from alphaadj_drake.systems.differential_drive_robot import step_differential_drive
 from alphaadj_drake.systems.obstacle_source import pack_obstacle_states
@@ -80,26 +81,63 @@ def test_the_bound_is_the_tightest_over_obstacles_and_zero_distance_stops():
         == (-math.inf, math.inf)
 
 
+def test_turn_reach_ramps_the_yaw_rate_toward_each_side_and_saturates():
+    # From rest: 0.45 s of ramp at 2 rad/s^2 to 0.9 rad/s (0.2025 rad), then 0.9 rad/s.
+    assert turn_reach(0.0, 0.9, 2.0, 0.85) == pytest.approx((0.5625, 0.5625))
+    # Already turning left at omega_max: all of it to the left; to the right it first has to
+    # undo 0.9 rad/s and ends 0.0425 rad short of where it started: 0.
+    left, right = turn_reach(0.9, 0.9, 2.0, 0.85)
+    assert left == pytest.approx(0.9 * 0.85) and right == 0.0
+    assert turn_reach(-0.3, 0.9, 2.0, 0.5) == pytest.approx(turn_reach(0.3, 0.9, 2.0, 0.5)[::-1])
+    # A short stop turns less; a measured rate beyond omega_max counts as omega_max.
+    assert turn_reach(0.0, 0.9, 2.0, 0.1) == pytest.approx((0.01, 0.01))
+    assert turn_reach(5.0, 0.9, 2.0, 0.85) == turn_reach(0.9, 0.9, 2.0, 0.85)
+
+
+def test_an_obstacle_counts_more_on_the_side_the_heading_turns_toward():
+    # 60 degrees to the left: turning left brings it ahead, turning right takes it away.
+    c = [[0.8 * math.cos(math.pi / 3), 0.8 * math.sin(math.pi / 3)]]
+    toward = braking_speed_bounds([0, 0], 0.0, c, [[0, 0]], [0.5], A, DT, turn=(1.2, 0.0))[1]
+    away = braking_speed_bounds([0, 0], 0.0, c, [[0, 0]], [0.5], A, DT, turn=(0.0, 1.2))[1]
+    assert toward == pytest.approx(_closed_form(0.3))
+    assert away == pytest.approx(_closed_form(0.3, k=0.5))
+    # Behind and to the left, reversing: the reverse direction turns left when the heading
+    # turns right.
+    b = [[-0.8 * math.cos(math.pi / 3), 0.8 * math.sin(math.pi / 3)]]
+    lo_right = braking_speed_bounds([0, 0], 0.0, b, [[0, 0]], [0.5], A, DT, turn=(0.0, 1.2))[0]
+    lo_left = braking_speed_bounds([0, 0], 0.0, b, [[0, 0]], [0.5], A, DT, turn=(1.2, 0.0))[0]
+    assert lo_right == pytest.approx(-_closed_form(0.3))
+    assert lo_left == pytest.approx(-_closed_form(0.3, k=0.5))
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_driven_at_the_bound_then_braked_the_plant_never_touches(seed):
-    # The plant's own step: start at the bound (any speed, heading and obstacle place), then
-    # brake as hard as it can while turning toward the obstacle at omega_max.
+    # The plant's own step: from any speed, yaw rate and obstacle place, drive one step at the
+    # bound (where the step reaches it), then brake as hard as it can while turning toward the
+    # obstacle as fast as the yaw limits allow.
     rng = np.random.default_rng(seed)
     robot = RobotParams()
-    turn = robot.omega_max * (robot.v_max / robot.accel_max + DT)
-    for _ in range(50):
-        theta = rng.uniform(-1.5, 1.5)
-        gap = rng.uniform(0.0, 0.6)
+    checked = 0
+    for _ in range(80):
+        theta, gap = rng.uniform(-1.8, 1.8), rng.uniform(0.0, 0.6)
+        v0, w0 = rng.uniform(0.0, robot.v_max), rng.uniform(-robot.omega_max, robot.omega_max)
         r = 0.3 + rng.uniform(0.1, 0.6)
         c = np.array([math.cos(theta), math.sin(theta)]) * (r + gap)
+        reach_lo, reach_hi = v0 - robot.accel_max * DT, min(robot.v_max, v0 + robot.accel_max * DT)
+        turn = turn_reach(w0, robot.omega_max, robot.yaw_accel_max,
+                          max(abs(reach_lo), abs(reach_hi)) / robot.accel_max + DT)
         hi = braking_speed_bounds([0, 0], 0.0, [c], [[0, 0]], [r], robot.accel_max, DT, turn)[1]
-        v = min(hi, robot.v_max)
-        x = np.array([0.0, 0.0, 0.0, v, 0.0])
+        if hi < reach_lo:
+            continue   # the step cannot brake that hard: the box then brakes as hard as it can
+        v = min(hi, reach_hi)
+        x = np.array([0.0, 0.0, 0.0, v0, w0])
         toward = math.copysign(robot.omega_max, theta)
         x = step_differential_drive(x, [v, toward], robot)   # the step the bound allows
         while x[3] > 0.0:
             x = step_differential_drive(x, [0.0, toward], robot)
             assert math.hypot(*(c - x[:2])) - r > -1e-9
+        checked += 1
+    assert checked > 40
 
 
 def test_brake_box_cuts_the_forward_row_within_what_the_step_reaches():

@@ -56,8 +56,10 @@ MODULES: dict[str, tuple[str, ...]] = {
     "systems/unicycle_command.py": _MATH,
     "systems/cbf_qp_controller.py": _MATH + (
         "tests/test_cbf_qp.py", "tests/test_qp_edge_cases.py", "tests/test_escape_weights.py",
-        "tests/test_heading_safe.py",
-        "--deselect=tests/test_cbf_qp.py::test_qp_matches_exact_solver_on_1000_random_states"),
+        "tests/test_heading_safe.py", "tests/test_yield_straight.py", "tests/test_brake_bound.py",
+        "--deselect=tests/test_cbf_qp.py::test_qp_matches_exact_solver_on_1000_random_states",
+        "--deselect=tests/test_brake_bound.py::"   # a whole Monte-Carlo rollout per mutant
+        "test_monte_carlo_layout_2_the_escape_no_longer_drives_into_the_static_obstacle"),
     "systems/async_risk_estimator.py": ("tests/test_async_estimator.py",) + tuple(
         f"--deselect=tests/test_async_estimator.py::{t}" for t in (  # they wait on the clock
             "test_loop_runs_all_1800_steps_whatever_the_backend_does[HangingRisk]",

@@ -35,6 +35,12 @@ a box, so u_safe maps to a (v, omega) that the base executes in one step. Each
 obstacle keeps its own row, which certifies the minimum of the barriers, a
 nonsmooth barrier (Glotfelter, Cortes, Egerstedt, "Nonsmooth Barrier Functions
 With Applications to Multi-Robot Systems", IEEE Control Systems Letters 1(2), 2017).
+
+``brake_bound`` (executable mode) keeps passive motion safety where the barriers are given
+up: the relaxed program's box holds the base's forward speed to what braking stops in each
+obstacle's gap (braking_speed_bounds; Fraichard, "A Short Paper About Motion Safety", ICRA
+2007), so the escape never drives the base into an obstacle; what it cannot outrun may still
+reach it. The solved program needs no cut: its look-ahead disc contains the base's disc.
 """
 
 from __future__ import annotations
@@ -130,16 +136,30 @@ def wheel_box(velocity, limits: WheelLimits, lookahead: float):
     return lo, hi
 
 
+def turn_reach(omega: float, omega_max: float, yaw_accel: float, duration: float):
+    """(left, right): the most the heading can turn to each side (rad, >= 0) within
+    ``duration`` s from the yaw rate ``omega``, under |omega| <= omega_max and |d omega / dt| <=
+    yaw_accel: the rate ramps toward that side at yaw_accel and saturates. Turning the other
+    way first counts against it; a side it cannot reach at all gives 0."""
+    def reach(w0: float) -> float:
+        w0 = min(omega_max, max(-omega_max, w0))
+        ramp = min(duration, (omega_max - w0) / yaw_accel)
+        turned = w0 * ramp + 0.5 * yaw_accel * ramp * ramp + omega_max * (duration - ramp)
+        return max(0.0, turned)
+    return reach(float(omega)), reach(-float(omega))
+
+
 def braking_speed_bounds(p, psi, centers, velocities, radii, accel: float,
-                         dt: float = CONTROL_DT, turn: float = 0.0):
+                         dt: float = CONTROL_DT, turn=0.0):
     """Bounds (lo, hi) on the forward speed v for which the base's disc, driven at
     v [cos psi, sin psi] for one step of ``dt`` and then braked at ``accel``, is at rest before
     it touches any obstacle's disc (``radii``: robot plus obstacle radius). Passive safety:
     whatever else fails, the base is not moving when something touches it.
 
     Along a heading at angle theta to an obstacle's direction the centre distance falls by at
-    most k s over s metres, k = cos theta. While the base stops the heading may turn by up to
-    ``turn`` rad toward the obstacle, so k = cos(max(0, theta - turn)). An obstacle that
+    most k s over s metres, k = cos theta. While the base stops the heading may turn toward
+    the obstacle, by up to ``turn`` rad (to either side), or by (left, right) rad (turn_reach),
+    so k = cos(max(0, theta - turn toward it)). An obstacle that
     closes at w m/s (its velocity toward the base; a receding one counts 0) covers w t while
     the base stops in t = v / a + dt. With gap g, the base is at rest in time while
     k v^2 / (2 a) + (k dt + w / a) v + w dt <= g, the bound on v ahead; the mirror bound
@@ -147,6 +167,7 @@ def braking_speed_bounds(p, psi, centers, velocities, radii, accel: float,
     can do."""
     px, py = float(p[0]), float(p[1])
     c, s = math.cos(psi), math.sin(psi)
+    turn_left, turn_right = (turn, turn) if np.isscalar(turn) else (float(t) for t in turn)
     centers = np.asarray(centers, float).reshape(-1, 2)
     lo, hi = -math.inf, math.inf
     for (cx, cy), (vx, vy), r in zip(centers.tolist(),
@@ -157,10 +178,14 @@ def braking_speed_bounds(p, psi, centers, velocities, radii, accel: float,
         if d <= 0.0:
             return 0.0, 0.0
         theta = math.acos(max(-1.0, min(1.0, (dx * c + dy * s) / d)))
+        left = (c * dy - s * dx) >= 0.0     # the obstacle is to the left of the heading
         w = max(0.0, -(vx * dx + vy * dy) / d)
         gap = d - float(r)
-        for forward, angle in ((True, theta), (False, math.pi - theta)):
-            k = math.cos(max(0.0, angle - turn))
+        # Behind, the left side of the reverse direction is the heading's right.
+        for forward, angle, toward in ((True, theta, turn_left if left else turn_right),
+                                       (False, math.pi - theta,
+                                        turn_right if left else turn_left)):
+            k = math.cos(max(0.0, angle - toward))
             if k <= 1e-9:
                 continue
             qa, qb, qc = k / (2.0 * accel), k * dt + w / accel, w * dt - gap
@@ -630,6 +655,9 @@ class CbfQpController(LeafSystem):
     answer is taken where it is SOLVED or has the first one's status. The constructor's
     default is off (it needs ``wheel_limits``); ``from_params`` passes
     ``unicycle.yield_straight``, on by default, in the executable mode.
+    ``brake_bound`` (executable mode only): 'escape' cuts the relaxed fallback's box to
+    braking_speed_bounds (brake_box), 'always' both programs' boxes, 'off' neither (the
+    constructor's default; ``from_params`` passes ``unicycle.brake_bound``, 'escape').
     """
 
     def __init__(self, obstacle_radii, robot_radius: float, padding: float, v_max: float,
@@ -749,7 +777,8 @@ class CbfQpController(LeafSystem):
                 if self._brake_bound != "off" and math.isfinite(psi):
                     escape_box = brake_box(box, *braking_speed_bounds(
                         x[:2], psi, centers, velocities, self._radii_body,
-                        self._limits.accel_max, self._limits.dt, self._brake_turn(box)))
+                        self._limits.accel_max, self._limits.dt,
+                        self._brake_turn(box, self._velocity.Eval(context)[1])))
                     if self._brake_bound == "always":
                         box, escape_box = escape_box, None
         return CbfProgram(p, np.asarray(self._u_nom.Eval(context), float), centers, velocities,
@@ -774,11 +803,13 @@ class CbfQpController(LeafSystem):
                 u, status = u2, status2
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
 
-    def _brake_turn(self, box) -> float:
-        """The most the heading turns while the base stops from any speed the box reaches."""
+    def _brake_turn(self, box, omega: float):
+        """turn_reach from the measured yaw rate over the stop from any speed the box reaches."""
         lim = self._limits
         speed = max(abs(float(box[1][0])), abs(float(box[2][0])))
-        return lim.omega_max * (speed / lim.accel_max + lim.dt)
+        if not math.isfinite(omega):
+            omega = 0.0   # the box is NaN then too, and solve_cbf_qp rejects it
+        return turn_reach(omega, lim.omega_max, lim.yaw_accel_max, speed / lim.accel_max + lim.dt)
 
     def _escape_weights(self, x, centers) -> np.ndarray:
         """escape_slack_weights from the base's own clearances (its centre, not p_l)."""
