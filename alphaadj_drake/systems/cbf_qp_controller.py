@@ -49,6 +49,7 @@ import dataclasses as dc
 import enum
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -561,13 +562,12 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     ``box`` is (R(psi)^T, lo, hi) for a CbfQp with a wheel box (see wheel_box), else None.
     ``slack_weights`` weigh each row's slack in the relaxed fallback (escape_slack_weights):
     an array, or a function that returns one, called only when the fallback runs.
-    ``escape_box`` replaces ``box`` in the relaxed fallback and its brake (default: ``box``).
+    ``escape_box`` replaces ``box`` in the relaxed fallback and its brake (default: ``box``):
+    a box, or a function that returns one, called only when the fallback runs.
     """
     u_nom = np.asarray(u_nom, float)
     ux, uy = float(u_nom[0]), float(u_nom[1])
     qp.last_solver = QpSolver.NONE
-    if escape_box is None:
-        escape_box = box
     extra = ux + uy + alpha
     if box is not None:
         (r00, r01, r10, r11), (lo0, lo1), (hi0, hi1) = _box_floats(box)
@@ -595,7 +595,7 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
         norm = math.hypot(ax, ay)
         if norm < 1e-9:
             if b_j > 0.0:
-                return _brake(escape_box), QpStatus.FALLBACK_BRAKE  # zero distance: no help
+                return _brake(_resolved(escape_box, box)), QpStatus.FALLBACK_BRAKE  # no help
             scaled.append((ax, ay, b_j))
         else:
             scale = 1.0 / norm
@@ -607,10 +607,18 @@ def solve_cbf_qp(qp: CbfQp, p, u_nom, centers, velocities, radii_sum, alpha, box
     u, status = qp.solve(u_nom, A, b, box)
     if u is None:
         weights = slack_weights() if callable(slack_weights) else slack_weights
+        escape_box = _resolved(escape_box, box)
         u, status = qp.solve_relaxed(u_nom, A, b, escape_box, weights)
-    if u is None:
-        u = _brake(escape_box)
+        if u is None:
+            u = _brake(escape_box)
     return u, status
+
+
+def _resolved(escape_box, box):
+    """solve_cbf_qp's relaxed box: ``escape_box`` (called if it is a function), else ``box``."""
+    if escape_box is None:
+        return box
+    return escape_box() if callable(escape_box) else escape_box
 
 
 @dc.dataclass(frozen=True)
@@ -630,7 +638,8 @@ class CbfProgram:
     heading: float
     state: np.ndarray
     v_max: float
-    escape_box: tuple | None = None   # the relaxed fallback's box, where it differs from box
+    # The relaxed fallback's box where it differs from box, or a function that returns it.
+    escape_box: tuple | Callable[[], tuple] | None = None
 
 
 class CbfQpController(LeafSystem):
@@ -772,15 +781,15 @@ class CbfQpController(LeafSystem):
             c, s = (math.cos(psi), math.sin(psi)) if math.isfinite(psi) else (math.nan, math.nan)
             p = p + self._lookahead * np.array([c, s])
             if self._limits is not None:
-                lo, hi = wheel_box(self._velocity.Eval(context), self._limits, self._lookahead)
+                velocity = self._velocity.Eval(context)
+                lo, hi = wheel_box(velocity, self._limits, self._lookahead)
                 box = (np.array([[c, s], [-s, c]]), lo, hi)
-                if self._brake_bound != "off" and math.isfinite(psi):
-                    escape_box = brake_box(box, *braking_speed_bounds(
-                        x[:2], psi, centers, velocities, self._radii_body,
-                        self._limits.accel_max, self._limits.dt,
-                        self._brake_turn(box, self._velocity.Eval(context)[1])))
-                    if self._brake_bound == "always":
-                        box, escape_box = escape_box, None
+                if self._brake_bound == "always" and math.isfinite(psi):
+                    box = self._braked(box, x, psi, centers, velocities, velocity[1])
+                elif self._brake_bound == "escape" and math.isfinite(psi):
+                    # Only the fallback needs it (a few % of steps): made there, at most once.
+                    escape_box = functools.cache(functools.partial(
+                        self._braked, box, x, psi, centers, velocities, float(velocity[1])))
         return CbfProgram(p, np.asarray(self._u_nom.Eval(context), float), centers, velocities,
                           self._radii_sum, float(self._alpha.Eval(context)[0]), box, psi,
                           np.asarray(x, float), self._qp.v_max, escape_box)
@@ -803,13 +812,15 @@ class CbfQpController(LeafSystem):
                 u, status = u2, status2
         value.get_mutable_value().SetFromVector([u[0], u[1], float(status)])
 
-    def _brake_turn(self, box, omega: float):
-        """turn_reach from the measured yaw rate over the stop from any speed the box reaches."""
+    def _braked(self, box, x, psi, centers, velocities, omega: float):
+        """``box`` cut to braking_speed_bounds, the heading's turn from the measured yaw rate
+        ``omega`` over the stop from any speed the box reaches (turn_reach)."""
         lim = self._limits
         speed = max(abs(float(box[1][0])), abs(float(box[2][0])))
-        if not math.isfinite(omega):
-            omega = 0.0   # the box is NaN then too, and solve_cbf_qp rejects it
-        return turn_reach(omega, lim.omega_max, lim.yaw_accel_max, speed / lim.accel_max + lim.dt)
+        turn = turn_reach(omega, lim.omega_max, lim.yaw_accel_max, speed / lim.accel_max + lim.dt)
+        return brake_box(box, *braking_speed_bounds(x[:2], psi, centers, velocities,
+                                                    self._radii_body, lim.accel_max, lim.dt,
+                                                    turn))
 
     def _escape_weights(self, x, centers) -> np.ndarray:
         """escape_slack_weights from the base's own clearances (its centre, not p_l)."""
