@@ -131,7 +131,7 @@ def test_peak_speed_of_each_motion():
 def test_no_layout_collides(batch):
     """The 50 scatter layouts, oracle risk, default (executable) controller: 0 collisions. (The
     paper's heading conversion collided here; on the 1000 layouts of every family the default
-    still collides on 56, 55 of them with a mover faster than v_max: README.)"""
+    still collides on 52, 51 of them with a mover faster than v_max: README.)"""
     _, s = batch
     assert s["collision_rate"] == 0.0, {k: s["collisions"][k] for k in s["collision_seeds"]}
 
@@ -139,7 +139,7 @@ def test_no_layout_collides(batch):
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "finding: the paper's 'heading' conversion collides on the same 50 layouts (it drives in "
     "while it turns toward a u_safe that points away; on 1000 layouts of every family 128 "
-    "collisions, 40 without a faster mover, against the default's 56 and 1: README)"))
+    "collisions, 40 without a faster mover, against the default's 52 and 1: README)"))
 def test_no_layout_collides_with_the_papers_heading_conversion():
     params = AlphaAdjParams()
     params.unicycle.mode = "heading"
